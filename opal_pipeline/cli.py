@@ -1,0 +1,122 @@
+"""The `opal-pipe` command line: glue from the user to orchestration; no science here."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from opal_pipeline.config.yaml_source import ConfigError
+from opal_pipeline.data.schema import DatasetError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="OPAL: offline preference-based apprenticeship learning as a resumable Ray DAG.")
+
+STORE_OPTION = typer.Option(Path("stores"), "--store", help="artifact store folder (also holds the MLflow DB)")
+TRACKING_OPTION = typer.Option(None, "--tracking-uri", help="MLflow tracking URI (default: SQLite in the store)")
+SET_OPTION = typer.Option(None, "--set", help="override a workflow key: --set reward.rounds=5 (repeatable)")
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def _load(workflow: Path, overrides: Optional[List[str]]):
+    from opal_pipeline.config.workflow import load_sweep
+
+    try:
+        return load_sweep(workflow, overrides or [])
+    except ConfigError as err:
+        _fail(str(err))
+
+
+@app.command()
+def sweep(
+    workflow: Path = typer.Argument(..., help="workflow YAML, e.g. workflows/quickstart.yaml"),
+    store: Path = STORE_OPTION,
+    tracking_uri: Optional[str] = TRACKING_OPTION,
+    set_: Optional[List[str]] = SET_OPTION,
+    executor: str = typer.Option("ray", help="ray (parallel, default) or serial (in-process)"),
+    address: Optional[str] = typer.Option(None, help="an existing Ray cluster (auto, host:port, ray://...)"),
+    no_tracking: bool = typer.Option(False, "--no-tracking", help="do not log to MLflow"),
+) -> None:
+    """Run (or resume) every cell of a workflow; finished stages come from the store."""
+    from opal_pipeline.orchestration.sweep_runner import run_sweep
+    from opal_pipeline.tracking.base import NullTracker
+
+    config = _load(workflow, set_)
+    if executor not in ("ray", "serial"):
+        _fail(f"--executor: got '{executor}'; expected 'ray' or 'serial'")
+    store.mkdir(parents=True, exist_ok=True)
+    tracker = NullTracker()
+    if not no_tracking:
+        from opal_pipeline.tracking.mlflow_tracker import MlflowTracker, default_tracking_uri
+
+        uri = tracking_uri or default_tracking_uri(store)
+        tracker = MlflowTracker(uri, config.name, artifact_root=store / "mlruns")
+        typer.echo(f"tracking: {uri} (experiment '{config.name}')")
+    typer.echo(f"sweep '{config.name}': {len(config.experiments())} cells; store {store.resolve()}")
+    try:
+        result = run_sweep(config, str(store), tracker, executor=executor, address=address)
+    except DatasetError as err:
+        _fail(str(err))
+    typer.echo("")
+    typer.echo(f"normalized score (GT-reward {', '.join(config.algorithms)} = 100, random policy = 0), mean ± std over seeds:")
+    typer.echo(result.table)
+    typer.echo(f"\n{result.count('computed')} computed, {result.count('cached')} cached, "
+               f"{result.count('failed')} failed, {result.count('skipped')} skipped in {result.wall_s:.1f} s")
+    if not result.ok:
+        raise typer.Exit(1)
+
+
+@app.command()
+def status(
+    workflow: Path = typer.Argument(..., help="workflow YAML"),
+    store: Path = STORE_OPTION,
+    set_: Optional[List[str]] = SET_OPTION,
+) -> None:
+    """Show which stages of a workflow are done (in the store) and which are missing."""
+    from opal_pipeline.orchestration.dag import build_dag
+    from opal_pipeline.store.artifact_store import ArtifactStore
+
+    config = _load(workflow, set_)
+    dag = build_dag(config)
+    artifacts = ArtifactStore(store)
+    done = 0
+    for node in dag.nodes.values():
+        present = artifacts.exists(node.stage, node.key)
+        done += present
+        typer.echo(f"{'done   ' if present else 'missing'} {node.stage:<10} {node.label:<48} {node.key[:12]}")
+    typer.echo(f"\n{done}/{len(dag.nodes)} stages done")
+
+
+@app.command()
+def ui(
+    store: Path = STORE_OPTION,
+    tracking_uri: Optional[str] = TRACKING_OPTION,
+    host: str = typer.Option("127.0.0.1", help="interface to bind (127.0.0.1 unless you ask otherwise)"),
+    port: int = typer.Option(5000, help="port"),
+) -> None:
+    """Start the MLflow UI on the sweep's tracking store: one worker, light and quick to start."""
+    from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri
+
+    uri = tracking_uri or default_tracking_uri(store)
+    typer.echo(f"MLflow UI on http://{host}:{port} for {uri} (Ctrl-C stops it)")
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri, "--host", host,
+               "--port", str(port), "--workers", "1",
+               "--default-artifact-root", (store / "mlruns").resolve().as_uri()]
+    raise typer.Exit(subprocess.call(command, env=env))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

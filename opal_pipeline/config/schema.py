@@ -1,0 +1,135 @@
+"""The workflow's sections, every field with its default and one-line doc.
+
+The paper's values are the defaults; a task may carry its own defaults (the mazes ask
+1 query per round, the MuJoCo tasks 10), and a workflow overrides both.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from opal_pipeline.config.validate import Where, doc_field
+from opal_pipeline.config.yaml_source import ConfigError
+
+
+def _positive(where: Where, **values: float) -> None:
+    for name, value in values.items():
+        if value <= 0:
+            raise ConfigError(f"{where.child(name).describe()}: got {value}; expected a positive number")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    steps: int = doc_field(1_000_000, "transitions to generate (paper: 1M)")
+    seed: int = doc_field(0, "seed of the data generator; one dataset serves every experiment seed")
+    action_noise: float = doc_field(0.5, "std of the Gaussian noise added to the controller's actions")
+    path: str | None = doc_field(None, "a Parquet file (opal-pipe ingest) used instead of generating")
+
+    def check(self, where: Where) -> None:
+        _positive(where, steps=self.steps)
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    snippet_length: int = doc_field(50, "states per snippet")
+    pool_snippets: int = doc_field(2000, "distinct snippets the candidate pairs are drawn from")
+    pool_pairs: int = doc_field(10000, "candidate snippet pairs in the query pool")
+    heldout_pairs: int = doc_field(500, "oracle-labelled pairs kept aside for held-out accuracy")
+
+    def check(self, where: Where) -> None:
+        _positive(where, snippet_length=self.snippet_length, pool_snippets=self.pool_snippets,
+                  pool_pairs=self.pool_pairs, heldout_pairs=self.heldout_pairs)
+        if self.pool_snippets < 2:
+            raise ConfigError(f"{where.child('pool_snippets').describe()}: expected at least 2")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    hidden_sizes: list[int] = doc_field([512, 256, 128, 64, 32], "reward MLP hidden layer sizes")
+    ensemble_size: int = doc_field(7, "ensemble members, each from its own init seed")
+    dropout: float = doc_field(0.5, "dropout probability on the last hidden layer (dropout models)")
+    dropout_passes: int = doc_field(30, "stochastic forward passes per snippet at query time")
+    initial_pairs: int = doc_field(5, "random pairs labelled before the first active round")
+    initial_epochs: int = doc_field(5, "training epochs on the initial pairs")
+    rounds: int = doc_field(10, "active-learning rounds")
+    queries_per_round: int = doc_field(1, "pairs queried per round (a batch when above 1)")
+    epochs_per_round: int = doc_field(1, "training epochs after each round")
+    batch_size: int = doc_field(1, "pairs per gradient step (the authors' code: 1)")
+    learning_rate: float = doc_field(1e-4, "Adam learning rate")
+    weight_decay: float = doc_field(0.0, "Adam weight decay")
+    remove_queried: bool = doc_field(True, "a queried pair leaves the pool")
+    rationality: float = doc_field(1.0, "Bradley-Terry rationality beta used by information gain")
+    correlation_sample: int = doc_field(20000, "transitions sampled for reward/gt_correlation")
+    threads: int = doc_field(2, "torch threads (and Ray CPUs) of the reward stage")
+
+    def check(self, where: Where) -> None:
+        _positive(where, ensemble_size=self.ensemble_size, dropout_passes=self.dropout_passes,
+                  initial_pairs=self.initial_pairs, queries_per_round=self.queries_per_round,
+                  batch_size=self.batch_size, learning_rate=self.learning_rate, threads=self.threads,
+                  correlation_sample=self.correlation_sample)
+        if self.rounds < 0 or self.initial_epochs < 0 or self.epochs_per_round < 0:
+            raise ConfigError(f"{where.describe()}: rounds and epochs must be >= 0")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"{where.child('dropout').describe()}: got {self.dropout}; expected 0 <= p < 1")
+        if not self.hidden_sizes or min(self.hidden_sizes) <= 0:
+            raise ConfigError(f"{where.child('hidden_sizes').describe()}: expected positive layer sizes")
+
+
+@dataclass(frozen=True)
+class RLConfig:
+    updates: int = doc_field(100_000, "gradient updates per policy")
+    batch_size: int = doc_field(256, "transitions per update")
+    normalize_reward: bool = doc_field(True, "z-score non-constant rewards before RL (affine, keeps preferences)")
+    log_every: int = doc_field(1000, "updates between logged training metrics")
+    threads: int = doc_field(1, "torch threads (and Ray CPUs) of one policy seed")
+    params: dict[str, Any] = doc_field({}, "per-algorithm settings, e.g. {awr: {temperature: 1.0}}")
+
+    def check(self, where: Where) -> None:
+        _positive(where, updates=self.updates, batch_size=self.batch_size,
+                  log_every=self.log_every, threads=self.threads)
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    episodes: int = doc_field(10, "rollouts per policy")
+    max_steps: int | None = doc_field(None, "episode length; the task's own when unset")
+    seed: int = doc_field(1000, "seed of the evaluation start states (shared by all policies)")
+
+    def check(self, where: Where) -> None:
+        _positive(where, episodes=self.episodes)
+        if self.max_steps is not None:
+            _positive(where, max_steps=self.max_steps)
+
+
+@dataclass(frozen=True)
+class StageSettings:
+    """The per-stage sections; a task's resolved settings are one of these."""
+
+    dataset: DatasetConfig = doc_field(DatasetConfig(), "dataset section")
+    queries: QueryConfig = doc_field(QueryConfig(), "query pool section")
+    reward: RewardConfig = doc_field(RewardConfig(), "reward learning section")
+    rl: RLConfig = doc_field(RLConfig(), "offline RL section")
+    evaluation: EvaluationConfig = doc_field(EvaluationConfig(), "evaluation section")
+
+
+SECTION_NAMES = ("dataset", "queries", "reward", "rl", "evaluation")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One cell of the grid: a reward source turned into a policy by one algorithm, one seed.
+
+    `method` is a query method (reward learned from preferences) or a baseline reward
+    variant (`gt`, `zero`, `avg`).
+    """
+
+    task: str
+    method: str
+    algorithm: str
+    seed: int
+    settings: StageSettings
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}/{self.method}/{self.algorithm}/seed{self.seed}"

@@ -1,0 +1,190 @@
+"""A workflow file (plus `--set` overrides) -> a validated SweepConfig and its grid.
+
+Layers, lowest first: the section defaults in `schema.py`, the task's own defaults,
+the workflow's sections, then the workflow's `overrides: {TASK: {section: ...}}`.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from opal_pipeline.config.schema import SECTION_NAMES, Experiment, StageSettings
+from opal_pipeline.config.validate import Where, as_dict, build, coerce, unknown_key_error
+from opal_pipeline.config.yaml_source import (
+    ConfigError,
+    apply_override,
+    load_yaml_with_lines,
+    parse_override,
+)
+
+TOP_LEVEL_DOCS = {
+    "name": "the sweep's name (defaults to the file's stem); names the MLflow parent run",
+    "description": "free text shown in MLflow",
+    "tasks": "task names (opal-pipe datasets list)",
+    "methods": "query methods: random, ensemble-disagreement, ensemble-infogain, dropout-disagreement, dropout-infogain",
+    "baselines": "reward variants without preferences: gt, zero, avg",
+    "algorithms": "offline RL algorithms, e.g. [awr]",
+    "seeds": "experiment seeds",
+    "labeler": "who answers queries: oracle or human",
+    "instruction": "what the labeler is asked to prefer (shown to a person)",
+    "overrides": "per-task section overrides: {TASK: {reward: {...}, ...}}",
+    **{s: f"the {s} section" for s in SECTION_NAMES},
+}
+LABELERS = ("oracle", "human")
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A validated workflow: the grid and the resolved settings of every task."""
+
+    name: str
+    description: str
+    source: str
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    baselines: tuple[str, ...]
+    algorithms: tuple[str, ...]
+    seeds: tuple[int, ...]
+    labeler: str
+    instruction: str
+    settings: dict[str, StageSettings]  # task -> resolved sections
+
+    def experiments(self) -> list[Experiment]:
+        """One Experiment per (task, method or baseline, algorithm, seed)."""
+        return [
+            Experiment(task, method, algorithm, seed, self.settings[task])
+            for task in self.tasks
+            for method in (*self.methods, *self.baselines)
+            for algorithm in self.algorithms
+            for seed in self.seeds
+        ]
+
+    def resolved(self) -> dict[str, Any]:
+        """The JSON-able resolved config: what is logged and what the sweep key hashes."""
+        return {
+            "name": self.name,
+            "tasks": list(self.tasks),
+            "methods": list(self.methods),
+            "baselines": list(self.baselines),
+            "algorithms": list(self.algorithms),
+            "seeds": list(self.seeds),
+            "labeler": self.labeler,
+            "settings": {task: as_dict(s) for task, s in self.settings.items()},
+        }
+
+
+def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    merged = copy.deepcopy(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _names(raw: Any, key: str, valid: list[str], where: Where, allow_empty: bool = False) -> tuple[str, ...]:
+    names = coerce(raw, list[str], where.child(key), TOP_LEVEL_DOCS[key])
+    if not names and not allow_empty:
+        raise ConfigError(f"{where.child(key).describe()}: the list is empty; expected at least one of {valid}")
+    for name in names:
+        if name not in valid:
+            close = difflib.get_close_matches(name, valid, n=1, cutoff=0.5)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise ConfigError(
+                f"{where.child(key).describe()}: unknown name '{name}'; {hint}expected one of {', '.join(valid)}"
+            )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{where.child(key).describe()}: a name is listed twice")
+    return names
+
+
+def _sections(raw: dict[str, Any], where: Where) -> dict[str, Any]:
+    sections = {}
+    for key, value in raw.items():
+        if key not in SECTION_NAMES:
+            raise unknown_key_error(str(key), list(SECTION_NAMES), where)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where.child(key).describe()}: got {value!r}; expected a mapping")
+        sections[key] = value
+    return sections
+
+
+def load_sweep(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -> SweepConfig:
+    """Read, override, validate and resolve a workflow; ConfigError before any work starts."""
+    from opal_pipeline.data.tasks import TASKS
+    from opal_pipeline.preference.methods import QUERY_METHODS, REWARD_BASELINES
+    from opal_pipeline.rl.registry import ALGORITHMS, make_config
+
+    path = Path(path)
+    data, lines = load_yaml_with_lines(path)
+    for text in overrides:
+        parts, value = parse_override(text)
+        apply_override(data, parts, value)
+        lines.setdefault(parts, 0)
+    where = Where(str(path), lines)
+    for key in data:
+        if key not in TOP_LEVEL_DOCS:
+            raise unknown_key_error(str(key), list(TOP_LEVEL_DOCS), where)
+
+    tasks = _names(data.get("tasks"), "tasks", sorted(TASKS), where)
+    methods = _names(data.get("methods", []), "methods", list(QUERY_METHODS), where, allow_empty=True)
+    baselines = _names(data.get("baselines", ["gt", "zero"]), "baselines", list(REWARD_BASELINES), where,
+                       allow_empty=True)
+    if methods and "gt" not in baselines:
+        baselines = ("gt", *baselines)  # normalized scores need the ground-truth policy
+    if not methods and not baselines:
+        raise ConfigError(f"{where.describe()}: 'methods' and 'baselines' are both empty; the grid has no cell")
+    algorithms = _names(data.get("algorithms", ["awr"]), "algorithms", sorted(ALGORITHMS), where)
+    seeds = coerce(data.get("seeds", [0, 1, 2]), list[int], where.child("seeds"), TOP_LEVEL_DOCS["seeds"])
+    if not seeds:
+        raise ConfigError(f"{where.child('seeds').describe()}: the list is empty; expected at least one seed")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{where.child('seeds').describe()}: a seed is listed twice")
+    labeler = coerce(data.get("labeler", "oracle"), str, where.child("labeler"), TOP_LEVEL_DOCS["labeler"])
+    if labeler not in LABELERS:
+        raise ConfigError(f"{where.child('labeler').describe()}: got '{labeler}'; expected one of {LABELERS}")
+
+    base = _sections({k: v for k, v in data.items() if k in SECTION_NAMES}, where)
+    build(StageSettings, base, where)  # report errors against the workflow's own lines
+    per_task = data.get("overrides") or {}
+    if not isinstance(per_task, dict):
+        raise ConfigError(f"{where.child('overrides').describe()}: expected a mapping of task -> sections")
+    for task in per_task:
+        if task not in tasks:
+            raise ConfigError(
+                f"{where.child('overrides').child(str(task)).describe()}: task '{task}' is not in 'tasks' {list(tasks)}"
+            )
+    settings = {}
+    for task in tasks:
+        task_where = where.child("overrides").child(task)
+        task_sections = _sections(per_task.get(task) or {}, task_where)
+        merged = _deep_merge(_deep_merge(TASKS[task].defaults, base), task_sections)
+        resolved = build(StageSettings, merged, task_where if task in per_task else where)
+        for algorithm in algorithms:
+            try:
+                make_config(algorithm, resolved.rl.params.get(algorithm) or {})
+            except (ValueError, TypeError) as err:
+                raise ConfigError(f"{where.child('rl').child('params').child(algorithm).describe()}: {err}") from None
+        for name in resolved.rl.params:
+            if name not in ALGORITHMS:
+                raise unknown_key_error(name, sorted(ALGORITHMS), where.child("rl").child("params"))
+        settings[task] = resolved
+
+    return SweepConfig(
+        name=coerce(data.get("name", path.stem), str, where.child("name")),
+        description=coerce(data.get("description", ""), str, where.child("description")),
+        source=str(path),
+        tasks=tasks,
+        methods=methods,
+        baselines=baselines,
+        algorithms=algorithms,
+        seeds=tuple(seeds),
+        labeler=labeler,
+        instruction=coerce(data.get("instruction", ""), str, where.child("instruction")),
+        settings=settings,
+    )

@@ -1,0 +1,75 @@
+"""Turn per-cell returns into the paper's Table 2 layout (normalized scores, mean ± std)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from opal_pipeline.evaluation.rollouts import normalized_score
+
+
+@dataclass(frozen=True)
+class CellScore:
+    task: str
+    method: str
+    algorithm: str
+    seed: int
+    raw_return: float  # NaN if the cell failed
+    normalized: float = float("nan")
+
+
+def normalize_cells(cells: list[CellScore], random_returns: dict[str, float]) -> list[CellScore]:
+    """Each cell's score with GT-reward offline RL (same task and algorithm, mean over seeds) = 100
+    and the random policy = 0. Cells of a task without a finished `gt` cell stay NaN."""
+    reference: dict[tuple[str, str], float] = {}
+    for task, algorithm in {(c.task, c.algorithm) for c in cells}:
+        gt = [c.raw_return for c in cells if (c.task, c.algorithm, c.method) == (task, algorithm, "gt")
+              and math.isfinite(c.raw_return)]
+        if gt:
+            reference[(task, algorithm)] = float(np.mean(gt))
+    out = []
+    for c in cells:
+        ref = reference.get((c.task, c.algorithm))
+        rnd = random_returns.get(c.task)
+        value = float("nan")
+        if ref is not None and rnd is not None and math.isfinite(c.raw_return):
+            value = normalized_score(c.raw_return, rnd, ref)
+        out.append(CellScore(c.task, c.method, c.algorithm, c.seed, c.raw_return, value))
+    return out
+
+
+def _mean_std(values: list[float]) -> tuple[float, float, int]:
+    finite = [v for v in values if math.isfinite(v)]
+    if not finite:
+        return float("nan"), float("nan"), 0
+    return float(np.mean(finite)), float(np.std(finite)), len(finite)
+
+
+def score_table(cells: list[CellScore], columns: list[str], value: str = "normalized") -> list[list[str]]:
+    """Rows [task (algorithm), mean ± std per column]; the best query method per row in **bold**."""
+    rows = []
+    for task, algorithm in dict.fromkeys((c.task, c.algorithm) for c in cells):
+        stats = {}
+        for column in columns:
+            vals = [getattr(c, value) for c in cells if (c.task, c.algorithm, c.method) == (task, algorithm, column)]
+            stats[column] = _mean_std(vals) + (len(vals),)
+        learned = [c for c in columns if c not in ("gt", "zero", "avg") and math.isfinite(stats[c][0])]
+        best = max(learned, key=lambda c: stats[c][0]) if learned else None
+        row = [f"{task} ({algorithm})"]
+        for column in columns:
+            mean, std, n_ok, n_all = stats[column]
+            if n_ok == 0:
+                text = "missing" if n_all else "—"
+            else:
+                text = f"{mean:.1f} ± {std:.1f}" + (f" ({n_ok}/{n_all})" if n_ok < n_all else "")
+            row.append(f"**{text}**" if column == best else text)
+        rows.append(row)
+    return rows
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)

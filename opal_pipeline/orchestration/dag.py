@@ -1,0 +1,113 @@
+"""Build the sweep's DAG: one node per distinct stage run, keyed by content.
+
+Cells that share a stage (one dataset for every cell of a task, one query pool per seed,
+one reward model for every algorithm trained on it) point at the same node, so it runs once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from opal_pipeline.config.schema import Experiment
+from opal_pipeline.config.validate import as_dict
+from opal_pipeline.config.workflow import SweepConfig
+from opal_pipeline.preference.methods import QUERY_METHODS
+from opal_pipeline.stages.registry import STAGES
+from opal_pipeline.store.keys import derive_seed, file_sha256, stage_key
+
+
+@dataclass(frozen=True)
+class Node:
+    """One stage run: its params and its inputs (role -> upstream key) fix its key."""
+
+    stage: str
+    params: dict[str, Any]
+    inputs: dict[str, str]
+    threads: int
+    label: str
+    key: str = ""
+
+    @property
+    def seed(self) -> int:
+        return derive_seed(self.stage, self.params)
+
+
+@dataclass
+class Cell:
+    """One experiment of the grid and the node keys of its stages (stage -> key)."""
+
+    experiment: Experiment
+    nodes: dict[str, str] = field(default_factory=dict)
+    random_eval: str = ""
+
+
+@dataclass
+class Dag:
+    nodes: dict[str, Node] = field(default_factory=dict)  # key -> node, in topological order
+    cells: list[Cell] = field(default_factory=list)
+
+    def add(self, stage: str, params: dict[str, Any], inputs: dict[str, str], threads: int, label: str) -> str:
+        key = stage_key(stage, STAGES[stage].version, params, inputs)
+        if key not in self.nodes:
+            self.nodes[key] = Node(stage, params, dict(inputs), threads, label, key)
+        return key
+
+    def upstream(self, key: str) -> set[str]:
+        """Every key `key` depends on, transitively."""
+        seen: set[str] = set()
+        stack = list(self.nodes[key].inputs.values())
+        while stack:
+            k = stack.pop()
+            if k not in seen:
+                seen.add(k)
+                stack.extend(self.nodes[k].inputs.values())
+        return seen
+
+
+def dataset_params(task: str, experiment: Experiment) -> dict[str, Any]:
+    cfg = experiment.settings.dataset
+    params: dict[str, Any] = {"task": task, "steps": cfg.steps, "seed": cfg.seed, "action_noise": cfg.action_noise}
+    if cfg.path:
+        # A user's file is keyed by its content, not its name.
+        params = {"task": task, "path": str(Path(cfg.path).resolve()), "sha256": file_sha256(cfg.path)}
+    return params
+
+
+def build_dag(sweep: SweepConfig) -> Dag:
+    """The DAG of every cell in `sweep`, shared stages deduplicated."""
+    dag = Dag()
+    for experiment in sweep.experiments():
+        s = experiment.settings
+        task, seed = experiment.task, experiment.seed
+        cell = Cell(experiment)
+        dataset = dag.add("dataset", dataset_params(task, experiment), {}, 1, task)
+        eval_params = {"task": task, "episodes": s.evaluation.episodes, "max_steps": s.evaluation.max_steps,
+                       "seed": s.evaluation.seed}
+        cell.random_eval = dag.add("evaluate", {**eval_params, "policy": "random"}, {}, 1, f"{task}/random-policy")
+        cell.nodes["dataset"] = dataset
+        policy_inputs = {"dataset": dataset}
+        reward_source = experiment.method
+        if experiment.method in QUERY_METHODS:
+            method = QUERY_METHODS[experiment.method]
+            pool = dag.add("query_pool", {**as_dict(s.queries), "seed": seed}, {"dataset": dataset}, 1,
+                           f"{task}/seed{seed}")
+            reward_params = {**as_dict(s.reward), "method": method.name, "model": method.model,
+                             "acquisition": method.acquisition, "seed": seed, "labeler": sweep.labeler}
+            reward_params.pop("threads")
+            label = f"{task}/{method.name}/seed{seed}"
+            reward = dag.add("reward", reward_params, {"dataset": dataset, "pool": pool}, s.reward.threads, label)
+            rewards = dag.add("relabel", {}, {"dataset": dataset, "reward": reward}, s.reward.threads, label)
+            cell.nodes.update(query_pool=pool, reward=reward, relabel=rewards)
+            policy_inputs["rewards"] = rewards
+            reward_source = "learned"
+        rl = s.rl
+        policy_params = {"algorithm": experiment.algorithm, "algorithm_params": rl.params.get(experiment.algorithm) or {},
+                         "updates": rl.updates, "batch_size": rl.batch_size, "normalize_reward": rl.normalize_reward,
+                         "log_every": rl.log_every, "reward_source": reward_source, "seed": seed}
+        policy = dag.add("policy", policy_params, policy_inputs, rl.threads, experiment.name)
+        cell.nodes["policy"] = policy
+        cell.nodes["evaluate"] = dag.add("evaluate", eval_params, {"policy": policy}, 1, experiment.name)
+        dag.cells.append(cell)
+    return dag

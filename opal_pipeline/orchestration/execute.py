@@ -1,0 +1,70 @@
+"""Run one DAG node against the store: take it from the store, or compute and publish it.
+
+This function is what a Ray task (or the serial executor) runs; it imports no Ray itself.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from opal_pipeline.orchestration.dag import Node
+from opal_pipeline.preference.labelers import Labeler
+from opal_pipeline.stages.base import StageContext, StageOutput
+from opal_pipeline.stages.registry import STAGES
+from opal_pipeline.store.artifact_store import ArtifactStore
+
+# The stage that produces each input role.
+ROLE_STAGE = {"dataset": "dataset", "pool": "query_pool", "reward": "reward", "rewards": "relabel",
+              "policy": "policy"}
+
+
+@dataclass
+class NodeOutcome:
+    """status: computed | cached | failed; output: the stage's metrics (also for cached nodes)."""
+
+    key: str
+    stage: str
+    status: str
+    wall_s: float = 0.0
+    output: StageOutput = field(default_factory=StageOutput)
+    artifact: str = ""
+    error: str = ""
+
+
+def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict], Labeler] | None = None,
+                 progress: Callable[[str], None] | None = None) -> NodeOutcome:
+    """Compute `node` unless its artifact is already published and intact."""
+    store = ArtifactStore(store_root)
+    found = store.open(node.stage, node.key)
+    if found is not None:
+        return NodeOutcome(node.key, node.stage, "cached", found.manifest.get("wall_s", 0.0),
+                           StageOutput.read(found.path), str(found.path))
+    inputs = {}
+    for role, key in node.inputs.items():
+        artifact = store.open(ROLE_STAGE[role], key)
+        if artifact is None:
+            return NodeOutcome(node.key, node.stage, "failed", error=f"input '{role}' ({key[:12]}) is missing from the store")
+        inputs[role] = artifact
+    stage = STAGES[node.stage]
+    torch.set_num_threads(node.threads)
+    start = time.perf_counter()
+    manifest = {"params": node.params, "inputs": node.inputs, "version": stage.version, "label": node.label}
+    try:
+        with store.publishing(node.stage, node.key, manifest) as out:
+            ctx = StageContext(params=node.params, inputs=inputs, out=out, seed=node.seed, threads=node.threads,
+                               labeler_for=labeler_for, progress=progress or (lambda message: None))
+            output = stage.run(ctx)
+            output.write(out)
+            manifest["wall_s"] = time.perf_counter() - start
+    except Exception as err:  # reported per node; dependents are skipped by the runner
+        detail = traceback.format_exc(limit=6)
+        return NodeOutcome(node.key, node.stage, "failed", time.perf_counter() - start,
+                           error=f"{type(err).__name__}: {err}\n{detail}")
+    return NodeOutcome(node.key, node.stage, "computed", manifest["wall_s"], output,
+                       str(store.artifact_dir(node.stage, node.key)))

@@ -1,0 +1,116 @@
+"""Reward networks over states whose uncertainty is a matrix.
+
+Every model exposes `predict_returns(snippets) -> (n_snippets, n_samples)`: the return of
+each snippet under each posterior sample (ensemble member or dropout pass), so acquisition
+never knows which model made it. Rewards are per state: r(s), shape (n_states, n_samples).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import torch
+from torch import nn
+
+
+class RewardModel(Protocol):
+    n_samples: int
+
+    def member_rewards(self, states: torch.Tensor) -> torch.Tensor:
+        """Training-mode rewards (M, B, ...) for member-stacked states (M, B, ..., D)."""
+
+    def predict_rewards(self, states: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(n_states, n_samples) rewards for states (n_states, D), no gradient."""
+
+    def predict_returns(self, snippets: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(n_snippets, n_samples) returns for snippets (n_snippets, L, D)."""
+
+    def mean_reward(self, states: torch.Tensor) -> torch.Tensor:
+        """(n_states,) the point estimate used to relabel the dataset."""
+
+
+def _linear_init(fan_in: int, fan_out: int, members: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """nn.Linear's default init, drawn for `members` layers at once: W (M, in, out), b (M, 1, out)."""
+    bound = 1.0 / math.sqrt(fan_in)
+    weight = (torch.rand(members, fan_in, fan_out, generator=generator) * 2 - 1) * bound
+    bias = (torch.rand(members, 1, fan_out, generator=generator) * 2 - 1) * bound
+    return weight, bias
+
+
+class EnsembleRewardNet(nn.Module):
+    """M independent MLPs r_m(s) evaluated as one batched matmul per layer.
+
+    Weights are stacked (M, in, out); each member is initialised from its own seed, as in
+    the paper (different seeds suffice for a diverse ensemble). Inputs are standardised
+    with the dataset's observation mean and std (buffers, saved with the weights).
+    """
+
+    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, seed: int,
+                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
+                 chunk_states: int = 16384):
+        super().__init__()
+        self.n_samples = members
+        self.train_members = members
+        self.chunk_states = chunk_states
+        sizes = (obs_dim, *hidden_sizes, 1)
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            stacked_w, stacked_b = [], []
+            for member in range(members):
+                gen = torch.Generator().manual_seed(seed * 1_000_003 + member * 101 + layer)
+                w, b = _linear_init(fan_in, fan_out, 1, gen)
+                stacked_w.append(w)
+                stacked_b.append(b)
+            self.weights.append(nn.Parameter(torch.cat(stacked_w)))
+            self.biases.append(nn.Parameter(torch.cat(stacked_b)))
+        self.register_buffer("obs_mean", torch.zeros(obs_dim) if obs_mean is None else obs_mean.float())
+        self.register_buffer("obs_std", torch.ones(obs_dim) if obs_std is None else obs_std.float().clamp_min(1e-6))
+
+    def _forward_stacked(self, x: torch.Tensor) -> torch.Tensor:
+        """x (M, B, D) or (B, D) -> rewards (M, B)."""
+        h = (x - self.obs_mean) / self.obs_std
+        last = len(self.weights) - 1
+        for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(b, h, w) if h.dim() == 3 else torch.matmul(h, w) + b
+            if layer < last:
+                h = torch.relu(h)
+        return h.squeeze(-1)
+
+    def member_rewards(self, states: torch.Tensor) -> torch.Tensor:
+        """states (M, B, L, D) -> rewards (M, B, L), with gradient."""
+        m, b, length, d = states.shape
+        return self._forward_stacked(states.reshape(m, b * length, d)).reshape(m, b, length)
+
+    @torch.no_grad()
+    def predict_rewards(self, states: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """states (n, D) -> (n, M), in chunks so memory stays bounded."""
+        out = [self._forward_stacked(chunk).T for chunk in states.split(self.chunk_states)]
+        return torch.cat(out)
+
+    @torch.no_grad()
+    def predict_returns(self, snippets: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """snippets (S, L, D) -> (S, M) summed rewards."""
+        s, length, d = snippets.shape
+        return self.predict_rewards(snippets.reshape(s * length, d)).reshape(s, length, -1).sum(1)
+
+    @torch.no_grad()
+    def mean_reward(self, states: torch.Tensor) -> torch.Tensor:
+        """states (n, D) -> (n,) ensemble mean."""
+        return self.predict_rewards(states).mean(1)
+
+
+REWARD_MODELS = {"ensemble": EnsembleRewardNet}
+
+
+def make_reward_model(kind: str, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, dropout: float,
+                      dropout_passes: int, seed: int, obs_mean: torch.Tensor, obs_std: torch.Tensor) -> nn.Module:
+    """The reward model a query method names: `ensemble` (M members) or `dropout` (1 net, MC passes)."""
+    if kind == "ensemble":
+        return EnsembleRewardNet(obs_dim, hidden_sizes, members, seed, obs_mean, obs_std)
+    if kind == "dropout":
+        from opal_pipeline.preference.dropout_model import DropoutRewardNet
+
+        return DropoutRewardNet(obs_dim, hidden_sizes, dropout, dropout_passes, seed, obs_mean, obs_std)
+    raise ValueError(f"unknown reward model '{kind}'; expected one of ['ensemble', 'dropout']")

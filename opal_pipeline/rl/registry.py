@@ -1,0 +1,45 @@
+"""Offline RL algorithms by name: ``ALGORITHMS[name] = (ConfigClass, AlgorithmClass)``.
+
+To add one (CQL, IQL, BCQ, BEAR...): write ``rl/<name>.py`` with a frozen config dataclass
+(one docstring per field) and a class ``Algo(obs_dim, act_dim, config, seed)`` following
+``rl/base.OfflineAlgorithm``, add a line here, and the shared tester in
+``tests/rl/test_algorithms.py`` picks it up.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from opal_pipeline.rl.awr import AWR, AWRConfig
+from opal_pipeline.rl.base import OfflineAlgorithm, config_from_dict
+from opal_pipeline.rl.bc import BC, BCConfig
+
+ALGORITHMS: dict[str, tuple[type, type]] = {
+    "awr": (AWRConfig, AWR),
+    "bc": (BCConfig, BC),
+}
+
+
+def make_config(name: str, config_dict: Mapping[str, Any] | None = None) -> Any:
+    """The frozen config of algorithm `name` with `config_dict` overriding the defaults."""
+    if name not in ALGORITHMS:
+        raise ValueError(f"unknown RL algorithm '{name}'; valid choices are {sorted(ALGORITHMS)}")
+    config_class, _ = ALGORITHMS[name]
+    return config_from_dict(config_class, dict(config_dict or {}), owner=f"rl algorithm '{name}'")
+
+
+def make_algorithm(
+    name: str,
+    obs_dim: int,
+    act_dim: int,
+    config_dict: Mapping[str, Any] | None = None,
+    seed: int = 0,
+) -> OfflineAlgorithm:
+    """A fresh algorithm `name` for (obs_dim, act_dim) with its config overrides and init seed.
+
+    ValueError names an unknown algorithm or config key together with the valid choices.
+    """
+    config = make_config(name, config_dict)
+    _, algorithm_class = ALGORITHMS[name]
+    return algorithm_class(obs_dim, act_dim, config, seed)

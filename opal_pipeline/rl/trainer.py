@@ -1,0 +1,76 @@
+"""The offline training loop: uniform minibatches, the prepare schedule, averaged metrics.
+
+The loop owns all training-time randomness (one ``torch.Generator`` seeded from ``seed``) and
+never logs: it returns the metric series and the stage decides where it goes. Reward choice
+and normalisation are the caller's business; ``rewards`` is used as given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from opal_pipeline.data.schema import TransitionDataset
+from opal_pipeline.rl.base import Batch, DatasetTensors, OfflineAlgorithm
+
+
+def train(
+    algo: OfflineAlgorithm,
+    dataset: TransitionDataset,
+    rewards: np.ndarray,
+    *,
+    n_updates: int,
+    batch_size: int,
+    seed: int,
+    log_every: int = 1000,
+) -> list[dict[str, float]]:
+    """Run `n_updates` updates of `algo` on minibatches drawn uniformly with replacement.
+
+    dataset: N transitions; rewards: (N,) float, the reward the algorithm optimises (learned,
+    ground truth, zero or constant). ``algo.prepare`` runs before the first update and then
+    every ``algo.refresh_period`` updates (0 = never again); the per-transition fields it
+    returns reach ``update`` as ``batch.extras``. Returns one dict per `log_every` updates (and
+    one for the last), ``{"step": updates so far, metric: mean over the window, ...}``.
+    """
+    for name, value in (("n_updates", n_updates), ("batch_size", batch_size), ("log_every", log_every)):
+        if not isinstance(value, int) or value <= 0:
+            raise ValueError(f"train: '{name}' must be a positive int (got {value!r})")
+    data = DatasetTensors.from_dataset(dataset, rewards)
+    n = len(data)
+    terminals = data.terminals.float()
+    period = int(getattr(algo, "refresh_period", 0))
+    generator = torch.Generator().manual_seed(seed)
+
+    extras: dict[str, torch.Tensor] = {}
+    series: list[dict[str, float]] = []
+    sums: dict[str, float] = {}
+    window = 0
+    for step in range(n_updates):
+        if step == 0 or (period > 0 and step % period == 0):
+            extras = _checked_extras(algo.prepare(data), n, type(algo).__name__)
+        idx = torch.randint(n, (batch_size,), generator=generator)
+        batch = Batch(
+            observations=data.observations[idx],
+            actions=data.actions[idx],
+            rewards=data.rewards[idx],
+            next_observations=data.next_observations[idx],
+            terminals=terminals[idx],
+            extras={k: v[idx] for k, v in extras.items()},
+        )
+        metrics = algo.update(batch)
+        for key, value in metrics.items():
+            sums[key] = sums.get(key, 0.0) + value
+        window += 1
+        if (step + 1) % log_every == 0 or step + 1 == n_updates:
+            series.append({"step": step + 1, **{k: v / window for k, v in sums.items()}})
+            sums, window = {}, 0
+    return series
+
+
+def _checked_extras(extras: dict[str, torch.Tensor], n: int, owner: str) -> dict[str, torch.Tensor]:
+    """`extras` after checking each is a tensor with N rows."""
+    for key, value in extras.items():
+        if not torch.is_tensor(value) or value.shape[:1] != (n,):
+            shape = tuple(value.shape) if torch.is_tensor(value) else type(value).__name__
+            raise ValueError(f"{owner}.prepare: field '{key}' is {shape}; expected a tensor of {n} rows")
+    return extras

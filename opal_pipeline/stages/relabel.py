@@ -1,0 +1,33 @@
+"""Stage `relabel`: the learned reward (model point estimate) of every transition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from opal_pipeline.data.schema import read_parquet
+from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
+from opal_pipeline.stages.dataset import DATASET_FILE
+from opal_pipeline.stages.reward import load_reward_model, reward_states
+
+REWARDS_FILE = "rewards.parquet"
+
+
+def read_rewards(path) -> np.ndarray:
+    """(N,) float32 rewards of a relabel artifact's file."""
+    return pq.read_table(path).column("reward").to_numpy().astype(np.float32)
+
+
+def run(ctx: StageContext) -> StageOutput:
+    data = read_parquet(ctx.inputs["dataset"].file(DATASET_FILE))
+    model = load_reward_model(ctx.inputs["reward"].path)
+    rewards = model.mean_reward(reward_states(data)).numpy().astype(np.float32)
+    pq.write_table(pa.table({"reward": rewards}), ctx.out / REWARDS_FILE)
+    gt = data.gt_rewards.astype(np.float64)
+    corr = float(np.corrcoef(rewards, gt)[0, 1]) if rewards.std() > 0 and gt.std() > 0 else 0.0
+    return StageOutput(metrics={"relabel/reward_mean": float(rewards.mean()), "relabel/reward_std": float(rewards.std()),
+                                "relabel/gt_correlation": corr})
+
+
+STAGE = StageDef("relabel", 1, run)

@@ -1,0 +1,111 @@
+"""Stage `reward`: active preference learning of a Bradley-Terry reward model.
+
+Writes model.safetensors + model.json (how to rebuild it), labels.parquet (every query
+asked, its value and its answer) and the per-round series.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from safetensors.torch import load_file, save_file
+
+from opal_pipeline.config.schema import RewardConfig
+from opal_pipeline.data.schema import TransitionDataset, read_parquet
+from opal_pipeline.data.snippets import QueryPool, snippet_rows
+from opal_pipeline.preference.active_learning import run_active_learning
+from opal_pipeline.preference.labelers import OracleLabeler, snippet_sums
+from opal_pipeline.preference.reward_models import make_reward_model
+from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
+from opal_pipeline.stages.dataset import DATASET_FILE
+
+MODEL_FILE = "model.safetensors"
+MODEL_SPEC_FILE = "model.json"
+LABELS_FILE = "labels.parquet"
+SCHEDULE_KEYS = tuple(RewardConfig.__dataclass_fields__)
+
+
+def reward_states(data: TransitionDataset) -> torch.Tensor:
+    """(N, D) the states rewards are learned on: s_{t+1}, so r(s_{t+1}) lines up with gt_rewards[t]."""
+    return torch.from_numpy(data.next_observations)
+
+
+def build_model(spec: dict[str, Any]) -> torch.nn.Module:
+    """A fresh reward model from model.json's spec (weights not loaded)."""
+    zeros = torch.zeros(spec["obs_dim"])
+    return make_reward_model(spec["kind"], spec["obs_dim"], tuple(spec["hidden_sizes"]), spec["ensemble_size"],
+                             spec["dropout"], spec["dropout_passes"], spec["seed"], zeros, zeros + 1)
+
+
+def load_reward_model(folder: Path) -> torch.nn.Module:
+    """The trained reward model of a reward artifact."""
+    model = build_model(json.loads((folder / MODEL_SPEC_FILE).read_text()))
+    model.load_state_dict(load_file(folder / MODEL_FILE))
+    model.eval()
+    return model
+
+
+def heldout_accuracy(model: torch.nn.Module, states: torch.Tensor, left: np.ndarray, right: np.ndarray,
+                     length: int, gt: np.ndarray) -> float:
+    """Fraction of held-out pairs (ground-truth ties dropped) the model's point estimate orders
+    like the ground truth."""
+    true_left, true_right = snippet_sums(gt, left, length), snippet_sums(gt, right, length)
+    keep = true_left != true_right
+    if not keep.any():
+        return float("nan")
+    rewards = model.mean_reward(states[snippet_rows(np.concatenate([left, right]), length).reshape(-1)])
+    returns = rewards.reshape(-1, length).sum(1).double().numpy()
+    pred_left, pred_right = returns[: len(left)], returns[len(left):]
+    return float(np.mean((pred_right > pred_left)[keep] == (true_right > true_left)[keep]))
+
+
+def run(ctx: StageContext) -> StageOutput:
+    p = ctx.params
+    schedule = RewardConfig(**{k: p[k] for k in SCHEDULE_KEYS if k in p})
+    dataset_path = ctx.inputs["dataset"].file(DATASET_FILE)
+    data = read_parquet(dataset_path)
+    pool = QueryPool.read(ctx.inputs["pool"].path)
+    states = reward_states(data)
+    snippets = states[snippet_rows(pool.snippet_starts, pool.length)]  # (S, L, D)
+    spec = {"kind": p["model"], "obs_dim": data.obs_dim, "hidden_sizes": list(schedule.hidden_sizes),
+            "ensemble_size": schedule.ensemble_size, "dropout": schedule.dropout,
+            "dropout_passes": schedule.dropout_passes, "seed": ctx.seed}
+    model = make_reward_model(spec["kind"], data.obs_dim, tuple(schedule.hidden_sizes), schedule.ensemble_size,
+                              schedule.dropout, schedule.dropout_passes, ctx.seed,
+                              states.mean(0), states.std(0))
+    labeler = ctx.labeler_for(dataset_path, p) if ctx.labeler_for else OracleLabeler(data.gt_rewards)
+    sample = np.random.default_rng(ctx.seed + 3).choice(len(data), min(schedule.correlation_sample, len(data)),
+                                                        replace=False)
+    gt_sample = data.gt_rewards[sample].astype(np.float64)
+
+    def on_round_end(round_index: int, net: torch.nn.Module) -> dict[str, float]:
+        learned = net.mean_reward(states[sample]).double().numpy()
+        corr = float(np.corrcoef(learned, gt_sample)[0, 1]) if learned.std() > 0 and gt_sample.std() > 0 else 0.0
+        accuracy = heldout_accuracy(net, states, pool.heldout_left_starts, pool.heldout_right_starts,
+                                    pool.length, data.gt_rewards)
+        ctx.progress(f"round {round_index}: held-out accuracy {accuracy:.3f}, gt correlation {corr:.3f}")
+        return {"reward/heldout_accuracy": accuracy, "reward/gt_correlation": corr}
+
+    result = run_active_learning(model, pool, snippets, labeler, p["acquisition"], schedule, ctx.seed, on_round_end)
+    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, ctx.out / MODEL_FILE)
+    (ctx.out / MODEL_SPEC_FILE).write_text(json.dumps(spec, sort_keys=True))
+    rows = result.labels
+    pq.write_table(pa.table({
+        "round": pa.array([r.round for r in rows], pa.int64()),
+        "pair_id": pa.array([r.pair_id for r in rows], pa.int64()),
+        "left_start": pa.array([r.left_start for r in rows], pa.int64()),
+        "right_start": pa.array([r.right_start for r in rows], pa.int64()),
+        "label": pa.array([r.label for r in rows], pa.float64()),
+        "value": pa.array([r.value for r in rows], pa.float64()),
+    }), ctx.out / LABELS_FILE)
+    final = {name: points[-1][1] for name, points in result.series.items()}
+    return StageOutput(metrics={f"{k}_final": v for k, v in final.items()}, series=result.series)
+
+
+STAGE = StageDef("reward", 1, run)

@@ -1,0 +1,133 @@
+"""MLflow adapter of the Tracker protocol: the only module that imports mlflow.
+
+One parent run per sweep (found again by its `opal.sweep_key` tag when the sweep is
+resumed) and one child run per cell (tag `opal.cell_key`). A resumed sweep reuses its
+runs, so the UI shows one complete run per cell however often it was restarted; runs a
+killed driver left RUNNING are first marked KILLED, then reopened.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+from opal_pipeline.tracking.base import Series, flatten
+
+BATCH = 1000  # MLflow's limit of metrics per log_batch call
+
+
+def default_tracking_uri(store_root: Path) -> str:
+    """SQLite under the store folder (MLflow's file store is deprecated)."""
+    return f"sqlite:///{(Path(store_root) / 'mlflow.db').resolve()}"
+
+
+class MlflowTracker:
+    def __init__(self, tracking_uri: str, experiment: str, artifact_root: Path | None = None):
+        import mlflow
+        from mlflow.entities import Metric, Param, RunTag
+        from mlflow.tracking import MlflowClient
+
+        self._Metric, self._Param, self._RunTag = Metric, Param, RunTag
+        self.client = MlflowClient(tracking_uri=tracking_uri)
+        self.tracking_uri = tracking_uri
+        found = self.client.get_experiment_by_name(experiment)
+        if found is None:
+            location = artifact_root.resolve().as_uri() if artifact_root else None
+            self.experiment_id = self.client.create_experiment(experiment, artifact_location=location)
+        else:
+            self.experiment_id = found.experiment_id
+        self.parent_id = ""
+        self.cell_runs: dict[str, str] = {}
+        self.logged: dict[str, dict[str, str]] = {}  # run id -> tags already set
+        self.metrics_present: dict[str, dict[str, float]] = {}
+        self._mlflow = mlflow
+
+    # -- runs -------------------------------------------------------------------------
+    def _find(self, tag: str, value: str, parent: str | None = None):
+        query = f"tags.`{tag}` = '{value}'"
+        if parent:
+            query += f" and tags.`mlflow.parentRunId` = '{parent}'"
+        runs = self.client.search_runs([self.experiment_id], query, max_results=1)
+        return runs[0] if runs else None
+
+    def _open(self, tag: str, value: str, name: str, params: dict[str, Any], parent: str | None) -> str:
+        run = self._find(tag, value, parent)
+        if run is None:
+            tags = {tag: value}
+            if parent:
+                tags["mlflow.parentRunId"] = parent
+            run = self.client.create_run(self.experiment_id, tags=tags, run_name=name)
+            flat = list(flatten(params).items())
+            for i in range(0, len(flat), 100):
+                self.client.log_batch(run.info.run_id, params=[self._Param(k[:250], v[:6000]) for k, v in flat[i:i + 100]])
+        else:
+            if run.info.status == "RUNNING":  # left by a driver that was killed
+                self.client.set_terminated(run.info.run_id, "KILLED")
+            self.client.update_run(run.info.run_id, status="RUNNING")
+        run_id = run.info.run_id
+        self.logged[run_id] = dict(run.data.tags)
+        self.metrics_present[run_id] = dict(run.data.metrics)
+        return run_id
+
+    def start_sweep(self, sweep_key: str, name: str, params: dict[str, Any], tags: dict[str, str]) -> None:
+        self.parent_id = self._open("opal.sweep_key", sweep_key, name, params, None)
+        self._set_tags(self.parent_id, tags)
+        stale = self.client.search_runs(
+            [self.experiment_id],
+            f"tags.`mlflow.parentRunId` = '{self.parent_id}' and attributes.status = 'RUNNING'")
+        for run in stale:
+            self.client.set_terminated(run.info.run_id, "KILLED")
+
+    def start_cell(self, cell_key: str, name: str, params: dict[str, Any]) -> None:
+        self.cell_runs[cell_key] = self._open("opal.cell_key", cell_key, name, params, self.parent_id)
+
+    # -- logging ----------------------------------------------------------------------
+    def _set_tags(self, run_id: str, tags: dict[str, str]) -> None:
+        known = self.logged.setdefault(run_id, {})
+        fresh = [self._RunTag(k, v) for k, v in tags.items() if known.get(k) != v]
+        if fresh:
+            self.client.log_batch(run_id, tags=fresh)
+            known.update({t.key: t.value for t in fresh})
+
+    def _log_metrics(self, run_id: str, points: list[tuple[str, float, int]]) -> None:
+        now = int(time.time() * 1000)
+        metrics = [self._Metric(k, v if math.isfinite(v) else float("nan"), now, s) for k, v, s in points]
+        for i in range(0, len(metrics), BATCH):
+            self.client.log_batch(run_id, metrics=metrics[i:i + BATCH])
+
+    def log_stage(self, cell_key: str, stage: str, node_key: str, status: str, metrics: dict[str, float],
+                  series: Series, artifact: str) -> None:
+        run_id = self.cell_runs[cell_key]
+        known = self.logged.setdefault(run_id, {})
+        if known.get(f"opal.stage.{stage}.key") != node_key:
+            points = [(k, v, 0) for k, v in metrics.items()]
+            points += [(k, v, step) for k, pts in series.items() for step, v in pts]
+            self._log_metrics(run_id, points)
+        self._set_tags(run_id, {f"opal.stage.{stage}.key": node_key, f"opal.stage.{stage}.status": status,
+                                f"opal.artifact.{stage}": artifact})
+
+    def log_cell_metrics(self, cell_key: str, metrics: dict[str, float]) -> None:
+        run_id = self.cell_runs[cell_key]
+        present = self.metrics_present.setdefault(run_id, {})
+        fresh = [(k, v, 0) for k, v in metrics.items() if present.get(k) != v and not (math.isnan(v) and k in present)]
+        if fresh:
+            self._log_metrics(run_id, fresh)
+            present.update({k: v for k, v, _ in fresh})
+
+    def log_sweep_summary(self, metrics: dict[str, float], files: dict[str, str]) -> None:
+        present = self.metrics_present.setdefault(self.parent_id, {})
+        fresh = [(k, v, 0) for k, v in metrics.items() if present.get(k) != v]
+        if fresh:
+            self._log_metrics(self.parent_id, fresh)
+            present.update({k: v for k, v, _ in fresh})
+        for name, text in files.items():
+            self.client.log_text(self.parent_id, text, name)
+
+    def finish_cell(self, cell_key: str, status: str) -> None:
+        self.client.set_terminated(self.cell_runs[cell_key], status)
+
+    def finish_sweep(self, status: str) -> None:
+        if self.parent_id:
+            self.client.set_terminated(self.parent_id, status)

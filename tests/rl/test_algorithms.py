@@ -1,0 +1,100 @@
+"""The shared tester every registered offline RL algorithm must pass (d3rlpy's algo_tester).
+
+Adding an algorithm to ``opal_pipeline.rl.registry.ALGORITHMS`` adds it here. On a tiny
+solvable problem (2-d obs; reward -||a - expert(s)||^2; half the data near-expert) a few
+hundred updates must lower the loss and move act() towards the expert; a safetensors round
+trip must give identical actions and identical further training; same seed, same result.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from opal_pipeline.rl.base import OfflineAlgorithm
+from opal_pipeline.rl.registry import ALGORITHMS, make_algorithm
+from opal_pipeline.rl.trainer import train
+
+NAMES = sorted(ALGORITHMS)
+N_UPDATES = 300
+BATCH = 64
+
+
+def fit(name, problem, seed=0, n_updates=N_UPDATES, algo=None, train_seed=1):
+    dataset, rewards, _ = problem
+    algo = algo or make_algorithm(name, dataset.obs_dim, dataset.act_dim, {}, seed=seed)
+    series = train(algo, dataset, rewards, n_updates=n_updates, batch_size=BATCH,
+                   seed=train_seed, log_every=50)
+    return algo, series
+
+
+def expert_error(algo, held_out, expert):
+    return float(((algo.act(held_out) - expert(held_out)) ** 2).sum(axis=1).mean())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_follows_the_protocol(name, mixed_problem):
+    dataset, _, held_out = mixed_problem
+    algo = make_algorithm(name, dataset.obs_dim, dataset.act_dim, {}, seed=0)
+    assert isinstance(algo, OfflineAlgorithm)
+    actions = algo.act(held_out[:5])
+    assert actions.shape == (5, dataset.act_dim) and actions.dtype == np.float32
+    assert np.all(np.abs(actions) <= 1.0)
+    with pytest.raises(ValueError, match="act"):
+        algo.act(np.zeros((5, dataset.obs_dim + 1), dtype=np.float32))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_updates_lower_loss_and_approach_the_expert(name, mixed_problem, expert):
+    _, _, held_out = mixed_problem
+    fresh = make_algorithm(name, 2, 2, {}, seed=0)
+    before = expert_error(fresh, held_out, expert)
+    algo, series = fit(name, mixed_problem)
+    assert series[-1]["step"] == N_UPDATES and len(series) == N_UPDATES // 50
+    assert all(np.isfinite(v) for row in series for v in row.values())
+    assert series[-1]["loss"] < series[0]["loss"]
+    assert expert_error(algo, held_out, expert) < 0.6 * before
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_safetensors_round_trip(name, mixed_problem, tmp_path):
+    dataset, rewards, held_out = mixed_problem
+    algo, _ = fit(name, mixed_problem, n_updates=100)
+    state = algo.state_dict()
+    assert all(torch.is_tensor(v) and v.is_contiguous() for v in state.values())
+    save_file(state, tmp_path / "algo.safetensors")
+
+    other = make_algorithm(name, dataset.obs_dim, dataset.act_dim, {}, seed=123)
+    assert not np.array_equal(other.act(held_out), algo.act(held_out))
+    other.load_state_dict(load_file(tmp_path / "algo.safetensors"))
+    np.testing.assert_array_equal(other.act(held_out), algo.act(held_out))
+
+    # Optimiser state and counters came along: further training is identical too.
+    _, series_a = fit(name, mixed_problem, n_updates=60, algo=algo, train_seed=7)
+    _, series_b = fit(name, mixed_problem, n_updates=60, algo=other, train_seed=7)
+    assert series_a == series_b
+    np.testing.assert_array_equal(other.act(held_out), algo.act(held_out))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_load_rejects_wrong_state(name, mixed_problem):
+    algo = make_algorithm(name, 2, 2, {}, seed=0)
+    state = algo.state_dict()
+    with pytest.raises(ValueError, match="missing"):
+        algo.load_state_dict({k: v for k, v in list(state.items())[1:]})
+    wider = make_algorithm(name, 3, 2, {}, seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        wider.load_state_dict(state)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_deterministic_given_seeds(name, mixed_problem):
+    _, _, held_out = mixed_problem
+    a, series_a = fit(name, mixed_problem, seed=3, n_updates=100)
+    b, series_b = fit(name, mixed_problem, seed=3, n_updates=100)
+    assert series_a == series_b
+    np.testing.assert_array_equal(a.act(held_out), b.act(held_out))
+    c, _ = fit(name, mixed_problem, seed=4, n_updates=100)
+    assert not np.array_equal(a.act(held_out), c.act(held_out))
