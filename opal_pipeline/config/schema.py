@@ -61,6 +61,7 @@ class RewardConfig:
     remove_queried: bool = doc_field(True, "a queried pair leaves the pool")
     rationality: float = doc_field(1.0, "Bradley-Terry rationality beta used by information gain")
     correlation_sample: int = doc_field(20000, "transitions sampled for reward/gt_correlation")
+    policy_rounds: list[int] = doc_field([], "earlier rounds whose reward also gets a policy (the last always does)")
     threads: int = doc_field(2, "torch threads (and Ray CPUs) of the reward stage")
 
     def check(self, where: Where) -> None:
@@ -72,6 +73,9 @@ class RewardConfig:
             raise ConfigError(f"{where.describe()}: rounds and epochs must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"{where.child('dropout').describe()}: got {self.dropout}; expected 0 <= p < 1")
+        bad = [r for r in self.policy_rounds if not 0 <= r <= self.rounds]
+        if bad:
+            raise ConfigError(f"{where.child('policy_rounds').describe()}: rounds {bad} are outside 0..{self.rounds}")
         if not self.hidden_sizes or min(self.hidden_sizes) <= 0:
             raise ConfigError(f"{where.child('hidden_sizes').describe()}: expected positive layer sizes")
 
@@ -121,7 +125,8 @@ class Experiment:
     """One cell of the grid: a reward source turned into a policy by one algorithm, one seed.
 
     `method` is a query method (reward learned from preferences) or a baseline reward
-    variant (`gt`, `zero`, `avg`).
+    variant (`gt`, `zero`, `avg`). `round` is the active-learning round whose reward model
+    trains the policy; None means the last round (and is None for baselines).
     """
 
     task: str
@@ -129,7 +134,9 @@ class Experiment:
     algorithm: str
     seed: int
     settings: StageSettings
+    round: int | None = None
 
     @property
     def name(self) -> str:
-        return f"{self.task}/{self.method}/{self.algorithm}/seed{self.seed}"
+        suffix = "" if self.round is None else f"/round{self.round}"
+        return f"{self.task}/{self.method}/{self.algorithm}/seed{self.seed}{suffix}"

@@ -54,14 +54,17 @@ class SweepConfig:
     settings: dict[str, StageSettings]  # task -> resolved sections
 
     def experiments(self) -> list[Experiment]:
-        """One Experiment per (task, method or baseline, algorithm, seed)."""
-        return [
-            Experiment(task, method, algorithm, seed, self.settings[task])
-            for task in self.tasks
-            for method in (*self.methods, *self.baselines)
-            for algorithm in self.algorithms
-            for seed in self.seeds
-        ]
+        """One Experiment per (task, method or baseline, algorithm, seed), plus one per extra
+        policy round of each query method (reward.policy_rounds)."""
+        cells = []
+        for task in self.tasks:
+            settings = self.settings[task]
+            extra = sorted(set(settings.reward.policy_rounds) - {settings.reward.rounds})
+            for method in (*self.methods, *self.baselines):
+                rounds = [None, *extra] if method in self.methods else [None]
+                cells += [Experiment(task, method, algorithm, seed, settings, r)
+                          for r in rounds for algorithm in self.algorithms for seed in self.seeds]
+        return cells
 
     def resolved(self) -> dict[str, Any]:
         """The JSON-able resolved config: what is logged and what the sweep key hashes."""

@@ -149,6 +149,9 @@ def make_point_maze(spec: MazeSpec) -> Any:
     gymnasium-robotics writes the generated MJCF to a temporary file in the temp folder and
     never deletes it; it is only needed while the model is loaded, so it is removed here.
     """
+    from opal_pipeline.data.robotics import quiet_import_gymnasium_robotics
+
+    quiet_import_gymnasium_robotics()
     from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
 
     env = PointMazeEnv(

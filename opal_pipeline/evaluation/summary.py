@@ -18,6 +18,7 @@ class CellScore:
     seed: int
     raw_return: float  # NaN if the cell failed
     normalized: float = float("nan")
+    round: int | None = None  # the reward model's round; None = the last
 
 
 def normalize_cells(cells: list[CellScore], random_returns: dict[str, float]) -> list[CellScore]:
@@ -36,7 +37,7 @@ def normalize_cells(cells: list[CellScore], random_returns: dict[str, float]) ->
         value = float("nan")
         if ref is not None and rnd is not None and math.isfinite(c.raw_return):
             value = normalized_score(c.raw_return, rnd, ref)
-        out.append(CellScore(c.task, c.method, c.algorithm, c.seed, c.raw_return, value))
+        out.append(CellScore(c.task, c.method, c.algorithm, c.seed, c.raw_return, value, c.round))
     return out
 
 
@@ -48,7 +49,9 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
 
 
 def score_table(cells: list[CellScore], columns: list[str], value: str = "normalized") -> list[list[str]]:
-    """Rows [task (algorithm), mean ± std per column]; the best query method per row in **bold**."""
+    """Rows [task (algorithm), mean ± std per column]; the best query method per row in **bold**.
+    Only last-round cells count (earlier policy rounds are learning curves)."""
+    cells = [c for c in cells if c.round is None]
     rows = []
     for task, algorithm in dict.fromkeys((c.task, c.algorithm) for c in cells):
         stats = {}

@@ -96,9 +96,12 @@ def build_dag(sweep: SweepConfig) -> Dag:
             reward_params = {**as_dict(s.reward), "method": method.name, "model": method.model,
                              "acquisition": method.acquisition, "seed": seed, "labeler": sweep.labeler}
             reward_params.pop("threads")
+            reward_params.pop("policy_rounds")  # every round's model is saved; this picks relabels
             label = f"{task}/{method.name}/seed{seed}"
             reward = dag.add("reward", reward_params, {"dataset": dataset, "pool": pool}, s.reward.threads, label)
-            rewards = dag.add("relabel", {}, {"dataset": dataset, "reward": reward}, s.reward.threads, label)
+            round_label = label if experiment.round is None else f"{label}/round{experiment.round}"
+            rewards = dag.add("relabel", {"round": experiment.round}, {"dataset": dataset, "reward": reward},
+                              s.reward.threads, round_label)
             cell.nodes.update(query_pool=pool, reward=reward, relabel=rewards)
             policy_inputs["rewards"] = rewards
             reward_source = "learned"

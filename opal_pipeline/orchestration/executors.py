@@ -68,6 +68,9 @@ class RayExecutor:
 
         self.ray = ray
         if not ray.is_initialized():
+            # Ray starts workers at niceness 15 by default; stage work is the point of a
+            # sweep, so it runs at normal priority (compute is bounded by num_cpus anyway).
+            os.environ.setdefault("RAY_worker_niceness", "0")
             init_args = dict(include_dashboard=False, log_to_driver=True, configure_logging=False)
             if address:
                 ray.init(address=address, **init_args)

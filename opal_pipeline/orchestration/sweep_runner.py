@@ -52,7 +52,8 @@ def sweep_key(sweep: SweepConfig) -> str:
 
 def cell_params(cell: Cell) -> dict:
     e = cell.experiment
-    return {"task": e.task, "method": e.method, "algorithm": e.algorithm, "seed": e.seed, **as_dict(e.settings)}
+    return {"task": e.task, "method": e.method, "algorithm": e.algorithm, "seed": e.seed,
+            "policy_round": "last" if e.round is None else e.round, **as_dict(e.settings)}
 
 
 def _cell_scores(dag: Dag, outcomes: dict[str, NodeOutcome]) -> tuple[list[CellScore], dict[str, float]]:
@@ -64,8 +65,8 @@ def _cell_scores(dag: Dag, outcomes: dict[str, NodeOutcome]) -> tuple[list[CellS
         if rnd is not None and rnd.status != "failed":
             random_returns[e.task] = rnd.output.metrics["eval/return"]
         ev = outcomes.get(cell.nodes["evaluate"])
-        raw = ev.output.metrics["eval/return"] if ev is not None and ev.status != "failed" else float("nan")
-        scores.append(CellScore(e.task, e.method, e.algorithm, e.seed, raw))
+        raw = ev.output.metrics["eval/return"] if ev is not None and ev.status in ("computed", "cached") else float("nan")
+        scores.append(CellScore(e.task, e.method, e.algorithm, e.seed, raw, round=e.round))
     return normalize_cells(scores, random_returns), random_returns
 
 

@@ -48,7 +48,7 @@ class EnsembleRewardNet(nn.Module):
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, seed: int,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
-                 chunk_states: int = 16384):
+                 chunk_states: int = 4096):
         super().__init__()
         self.n_samples = members
         self.train_members = members
@@ -69,13 +69,20 @@ class EnsembleRewardNet(nn.Module):
         self.register_buffer("obs_std", torch.ones(obs_dim) if obs_std is None else obs_std.float().clamp_min(1e-6))
 
     def _forward_stacked(self, x: torch.Tensor) -> torch.Tensor:
-        """x (M, B, D) or (B, D) -> rewards (M, B)."""
+        """x (M, B, D) or (B, D) -> rewards (M, B).
+
+        States shared by every member (B, D) go through the first layer as one GEMM
+        against all members' weights side by side, (B, D) @ (D, M*H), instead of M small ones.
+        """
         h = (x - self.obs_mean) / self.obs_std
-        last = len(self.weights) - 1
-        for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(b, h, w) if h.dim() == 3 else torch.matmul(h, w) + b
-            if layer < last:
-                h = torch.relu(h)
+        w0, b0 = self.weights[0], self.biases[0]
+        if h.dim() == 2:
+            m, d, width = w0.shape
+            h = (h @ w0.permute(1, 0, 2).reshape(d, m * width)).reshape(-1, m, width).transpose(0, 1) + b0
+        else:
+            h = torch.baddbmm(b0, h, w0)
+        for w, b in zip(self.weights[1:], self.biases[1:]):
+            h = torch.baddbmm(b, torch.relu(h), w)
         return h.squeeze(-1)
 
     def member_rewards(self, states: torch.Tensor) -> torch.Tensor:

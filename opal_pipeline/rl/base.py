@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -83,14 +84,14 @@ class DatasetTensors:
             raise ValueError(f"rewards has shape {rewards.shape}; expected ({n},) like the dataset")
         if not np.issubdtype(rewards.dtype, np.floating) or not np.isfinite(rewards).all():
             raise ValueError(f"rewards must be finite floats (got dtype {rewards.dtype})")
-        obs = torch.from_numpy(np.ascontiguousarray(dataset.observations))
-        next_obs = torch.from_numpy(np.ascontiguousarray(dataset.next_observations))
+        obs = _shared_tensor(dataset.observations)
+        next_obs = _shared_tensor(dataset.next_observations)
         ends = torch.from_numpy(dataset.episode_ends())
         following = torch.zeros(n, dtype=torch.bool)
         following[:-1] = (next_obs[:-1] == obs[1:]).all(dim=1) & ~ends[:-1]
         return cls(
             observations=obs,
-            actions=torch.from_numpy(np.ascontiguousarray(dataset.actions)),
+            actions=_shared_tensor(dataset.actions),
             rewards=torch.from_numpy(rewards.astype(np.float32, copy=False)),
             next_observations=next_obs,
             terminals=torch.from_numpy(dataset.terminals.copy()),
@@ -98,6 +99,13 @@ class DatasetTensors:
             episode_ends=ends,
             next_is_following=following,
         )
+
+
+def _shared_tensor(array: np.ndarray) -> torch.Tensor:
+    """A tensor sharing `array`'s memory (read-only arrays from Arrow included: never written)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(np.ascontiguousarray(array))
 
 
 @runtime_checkable

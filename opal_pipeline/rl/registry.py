@@ -14,10 +14,18 @@ from typing import Any
 from opal_pipeline.rl.awr import AWR, AWRConfig
 from opal_pipeline.rl.base import OfflineAlgorithm, config_from_dict
 from opal_pipeline.rl.bc import BC, BCConfig
+from opal_pipeline.rl.bcq import BCQ, BCQConfig
+from opal_pipeline.rl.bear import BEAR, BEARConfig
+from opal_pipeline.rl.cql import CQL, CQLConfig
+from opal_pipeline.rl.iql import IQL, IQLConfig
 
 ALGORITHMS: dict[str, tuple[type, type]] = {
     "awr": (AWRConfig, AWR),
     "bc": (BCConfig, BC),
+    "bcq": (BCQConfig, BCQ),
+    "bear": (BEARConfig, BEAR),
+    "cql": (CQLConfig, CQL),
+    "iql": (IQLConfig, IQL),
 }
 
 

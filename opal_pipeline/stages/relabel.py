@@ -21,7 +21,7 @@ def read_rewards(path) -> np.ndarray:
 
 def run(ctx: StageContext) -> StageOutput:
     data = read_parquet(ctx.inputs["dataset"].file(DATASET_FILE))
-    model = load_reward_model(ctx.inputs["reward"].path)
+    model = load_reward_model(ctx.inputs["reward"].path, ctx.params.get("round"))
     rewards = model.mean_reward(reward_states(data)).numpy().astype(np.float32)
     pq.write_table(pa.table({"reward": rewards}), ctx.out / REWARDS_FILE)
     gt = data.gt_rewards.astype(np.float64)

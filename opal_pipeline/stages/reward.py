@@ -43,10 +43,17 @@ def build_model(spec: dict[str, Any]) -> torch.nn.Module:
                              spec["dropout"], spec["dropout_passes"], spec["seed"], zeros, zeros + 1)
 
 
-def load_reward_model(folder: Path) -> torch.nn.Module:
-    """The trained reward model of a reward artifact."""
+def round_file(round_index: int) -> str:
+    return f"rounds/model_round{round_index:03d}.safetensors"
+
+
+def load_reward_model(folder: Path, round_index: int | None = None) -> torch.nn.Module:
+    """The trained reward model of a reward artifact: after the last round, or after `round_index`."""
     model = build_model(json.loads((folder / MODEL_SPEC_FILE).read_text()))
-    model.load_state_dict(load_file(folder / MODEL_FILE))
+    path = folder / (MODEL_FILE if round_index is None else round_file(round_index))
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder}: no reward model after round {round_index} (the loop stopped earlier)")
+    model.load_state_dict(load_file(path))
     model.eval()
     return model
 
@@ -90,8 +97,11 @@ def run(ctx: StageContext) -> StageOutput:
         accuracy = heldout_accuracy(net, states, pool.heldout_left_starts, pool.heldout_right_starts,
                                     pool.length, data.gt_rewards)
         ctx.progress(f"round {round_index}: held-out accuracy {accuracy:.3f}, gt correlation {corr:.3f}")
+        save_file({k: v.detach().clone().contiguous() for k, v in net.state_dict().items()},
+                  ctx.out / round_file(round_index))
         return {"reward/heldout_accuracy": accuracy, "reward/gt_correlation": corr}
 
+    (ctx.out / "rounds").mkdir()
     result = run_active_learning(model, pool, snippets, labeler, p["acquisition"], schedule, ctx.seed, on_round_end)
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, ctx.out / MODEL_FILE)
     (ctx.out / MODEL_SPEC_FILE).write_text(json.dumps(spec, sort_keys=True))

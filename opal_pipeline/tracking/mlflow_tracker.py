@@ -64,7 +64,8 @@ class MlflowTracker:
                 self.client.log_batch(run.info.run_id, params=[self._Param(k[:250], v[:6000]) for k, v in flat[i:i + 100]])
         else:
             if run.info.status == "RUNNING":  # left by a driver that was killed
-                self.client.set_terminated(run.info.run_id, "KILLED")
+                self._mark_killed(run)
+                run = self.client.get_run(run.info.run_id)
             self.client.update_run(run.info.run_id, status="RUNNING")
         run_id = run.info.run_id
         self.logged[run_id] = dict(run.data.tags)
@@ -77,8 +78,13 @@ class MlflowTracker:
         stale = self.client.search_runs(
             [self.experiment_id],
             f"tags.`mlflow.parentRunId` = '{self.parent_id}' and attributes.status = 'RUNNING'")
-        for run in stale:
-            self.client.set_terminated(run.info.run_id, "KILLED")
+        for run in stale:  # cells left RUNNING by a killed driver: closed, then reopened below
+            self._mark_killed(run)
+
+    def _mark_killed(self, run) -> None:
+        self.client.set_terminated(run.info.run_id, "KILLED")
+        killed = int(run.data.tags.get("opal.killed_attempts", "0")) + 1
+        self.client.set_tag(run.info.run_id, "opal.killed_attempts", str(killed))
 
     def start_cell(self, cell_key: str, name: str, params: dict[str, Any]) -> None:
         self.cell_runs[cell_key] = self._open("opal.cell_key", cell_key, name, params, self.parent_id)

@@ -13,7 +13,7 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
-from opal_pipeline.rl.base import OfflineAlgorithm
+from opal_pipeline.rl.base import Batch, DatasetTensors, OfflineAlgorithm
 from opal_pipeline.rl.registry import ALGORITHMS, make_algorithm
 from opal_pipeline.rl.trainer import train
 
@@ -21,10 +21,27 @@ NAMES = sorted(ALGORITHMS)
 N_UPDATES = 300
 BATCH = 64
 
+# The Q-learning algorithms evaluate their critics on many sampled actions per state, which is
+# costly at their default widths ((256, 256), VAEs (750, 750)); on the 2-d tiny problem they
+# train with (64, 64) networks so that each test stays under ~10 s single-threaded. Their
+# defaults are still built, acted with, updated and state-checked (protocol, default-update
+# and load tests). Algorithms not listed train at their defaults.
+SMALL = (64, 64)
+TRAIN_CONFIGS = {
+    "bcq": {"actor_hidden": SMALL, "critic_hidden": SMALL, "vae_hidden": SMALL},
+    "bear": {"actor_hidden": SMALL, "critic_hidden": SMALL, "vae_hidden": SMALL},
+    "cql": {"actor_hidden": SMALL, "critic_hidden": SMALL},
+}
+
+
+def make(name, obs_dim, act_dim, seed):
+    """The algorithm as the learning tests train it (TRAIN_CONFIGS overrides, else defaults)."""
+    return make_algorithm(name, obs_dim, act_dim, TRAIN_CONFIGS.get(name, {}), seed=seed)
+
 
 def fit(name, problem, seed=0, n_updates=N_UPDATES, algo=None, train_seed=1):
     dataset, rewards, _ = problem
-    algo = algo or make_algorithm(name, dataset.obs_dim, dataset.act_dim, {}, seed=seed)
+    algo = algo or make(name, dataset.obs_dim, dataset.act_dim, seed=seed)
     series = train(algo, dataset, rewards, n_updates=n_updates, batch_size=BATCH,
                    seed=train_seed, log_every=50)
     return algo, series
@@ -49,13 +66,38 @@ def test_follows_the_protocol(name, mixed_problem):
 @pytest.mark.parametrize("name", NAMES)
 def test_updates_lower_loss_and_approach_the_expert(name, mixed_problem, expert):
     _, _, held_out = mixed_problem
-    fresh = make_algorithm(name, 2, 2, {}, seed=0)
+    fresh = make(name, 2, 2, seed=0)
     before = expert_error(fresh, held_out, expert)
     algo, series = fit(name, mixed_problem)
     assert series[-1]["step"] == N_UPDATES and len(series) == N_UPDATES // 50
     assert all(np.isfinite(v) for row in series for v in row.values())
     assert series[-1]["loss"] < series[0]["loss"]
     assert expert_error(algo, held_out, expert) < 0.6 * before
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_default_config_updates(name):
+    """Defaults at HalfCheetah sizes (17-d obs, 6-d actions): a few finite updates, in-range acts."""
+    gen = torch.Generator().manual_seed(0)
+    algo = make_algorithm(name, 17, 6, {}, seed=0)
+    ends = torch.arange(64) % 16 == 15
+    algo.prepare(DatasetTensors(
+        observations=torch.randn(64, 17, generator=gen), actions=torch.rand(64, 6, generator=gen) * 2 - 1,
+        rewards=torch.randn(64, generator=gen), next_observations=torch.randn(64, 17, generator=gen),
+        terminals=torch.zeros(64, dtype=torch.bool), timeouts=ends, episode_ends=ends,
+        next_is_following=torch.zeros(64, dtype=torch.bool),
+    ))
+    for _ in range(2):
+        batch = Batch(
+            observations=torch.randn(16, 17, generator=gen), actions=torch.rand(16, 6, generator=gen) * 2 - 1,
+            rewards=torch.randn(16, generator=gen), next_observations=torch.randn(16, 17, generator=gen),
+            terminals=(torch.rand(16, generator=gen) < 0.5).float(),
+            extras={"returns": torch.randn(16, generator=gen), "advantages": torch.randn(16, generator=gen)},
+        )
+        metrics = algo.update(batch)
+    assert "loss" in metrics and all(isinstance(v, float) and np.isfinite(v) for v in metrics.values())
+    actions = algo.act(np.random.default_rng(0).standard_normal((8, 17)).astype(np.float32))
+    assert actions.shape == (8, 6) and np.all(np.abs(actions) <= 1.0)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -66,7 +108,7 @@ def test_safetensors_round_trip(name, mixed_problem, tmp_path):
     assert all(torch.is_tensor(v) and v.is_contiguous() for v in state.values())
     save_file(state, tmp_path / "algo.safetensors")
 
-    other = make_algorithm(name, dataset.obs_dim, dataset.act_dim, {}, seed=123)
+    other = make(name, dataset.obs_dim, dataset.act_dim, seed=123)
     assert not np.array_equal(other.act(held_out), algo.act(held_out))
     other.load_state_dict(load_file(tmp_path / "algo.safetensors"))
     np.testing.assert_array_equal(other.act(held_out), algo.act(held_out))

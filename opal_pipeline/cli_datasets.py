@@ -1,0 +1,131 @@
+"""`opal-pipe datasets list|build` and `opal-pipe ingest`: the CLI glue for opal_pipeline.data.
+
+``register(app)`` adds a ``datasets`` sub-app (``list``, ``build``) and a top-level ``ingest``
+command to the main typer app.  Every file is written atomically: a temporary file in the
+same folder, fsync, ``os.replace``; a failure leaves no partial file behind.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import typer
+
+from opal_pipeline.data.schema import DatasetError, TransitionDataset, write_parquet
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def write_atomic(data: TransitionDataset, out: Path) -> None:
+    """Write `data` as Parquet to `out` via a temp file in the same folder and os.replace."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    try:
+        write_parquet(data, Path(tmp))
+        with open(tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, out)
+    except BaseException:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def load_any(path: Path) -> TransitionDataset:
+    """A Minari folder, a D4RL .hdf5/.h5 file or an opal-pipe Parquet file, by its form."""
+    from opal_pipeline.data.ingest import load_d4rl_hdf5, load_minari
+    from opal_pipeline.data.schema import read_parquet
+
+    if path.is_dir():
+        return load_minari(path)
+    if path.suffix in (".hdf5", ".h5"):
+        return load_d4rl_hdf5(path)
+    if path.suffix == ".parquet":
+        return read_parquet(path)
+    raise DatasetError(f"{path}: unknown dataset form; expected a Minari folder, a D4RL .hdf5 file "
+                       f"or a .parquet file")
+
+
+def _summary(data: TransitionDataset) -> str:
+    import numpy as np
+
+    return (f"{len(data)} transitions, {len(np.unique(data.episode_ids))} episodes, obs {data.obs_dim}, "
+            f"act {data.act_dim}, gt mean {float(data.gt_rewards.mean()):.4g}")
+
+
+def list_datasets() -> None:
+    """Every task: name, family, default size, source and reference scores."""
+    from opal_pipeline.data.tasks import TASKS
+
+    rows = [("task", "family", "size", "source", "reference scores")]
+    for task in TASKS.values():
+        size = "needs data" if task.needs_data else f"{task.default_steps:,}"
+        refs = ", ".join(f"{k} {v:.4g}" for k, v in task.reference_scores.items()) or "-"
+        rows.append((task.name, task.family, size, task.source, refs))
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    for row in rows:
+        typer.echo("  ".join(cell.ljust(w) for cell, w in zip(row[:4], widths)) + "  " + row[4])
+
+
+def build_dataset(
+    task: str = typer.Argument(..., help="task name (opal-pipe datasets list)"),
+    out: Path = typer.Option(..., "--out", help="Parquet file to write"),
+    steps: Optional[int] = typer.Option(None, "--steps", help="transitions (default: the task's size)"),
+    seed: int = typer.Option(0, "--seed", help="seed of the generator"),
+    action_noise: float = typer.Option(0.5, "--action-noise", help="controller action noise (mazes)"),
+) -> None:
+    """Generate a task's dataset into a Parquet file."""
+    from opal_pipeline.data.tasks import get_task
+
+    try:
+        spec = get_task(task)
+    except ValueError as err:
+        _fail(str(err))
+    n = steps if steps is not None else spec.default_steps
+    if n <= 0:
+        _fail(f"--steps: got {n}; expected a positive number")
+    start = time.perf_counter()
+    try:
+        data = spec.generate(n, seed, action_noise)
+        elapsed = time.perf_counter() - start
+        write_atomic(data, out)
+    except DatasetError as err:
+        _fail(str(err))
+    typer.echo(f"{out}: {_summary(data)} ({len(data) / max(elapsed, 1e-9):,.0f} transitions/s)")
+
+
+def ingest(
+    path: Path = typer.Argument(..., help="a Minari dataset folder or a D4RL .hdf5 file"),
+    out: Path = typer.Option(..., "--out", help="Parquet file to write (use it as dataset.path)"),
+) -> None:
+    """Convert a Minari folder or a D4RL HDF5 file to an opal-pipe Parquet dataset."""
+    try:
+        data = load_any(path)
+        write_atomic(data, out)
+    except DatasetError as err:
+        _fail(str(err))
+    typer.echo(f"{out}: {_summary(data)}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `datasets list`, `datasets build` and `ingest` to `app`."""
+    datasets = typer.Typer(add_completion=False, no_args_is_help=True,
+                           help="the task registry: list tasks, build a task's dataset")
+    datasets.command("list")(list_datasets)
+    datasets.command("build")(build_dataset)
+    app.add_typer(datasets, name="datasets")
+    app.command("ingest")(ingest)
+
+
+COMMANDS: dict[str, Callable[..., None]] = {"list": list_datasets, "build": build_dataset, "ingest": ingest}

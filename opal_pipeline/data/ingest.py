@@ -1,0 +1,215 @@
+"""Real datasets into a TransitionDataset: Minari folders and D4RL HDF5 files.
+
+``load_minari(folder)``
+    A Minari dataset folder: ``data/metadata.json`` and ``data/main_data.hdf5`` (``folder`` may
+    be the dataset root or its ``data`` folder).  The HDF5 file holds one group ``episode_N``
+    per episode with ``observations`` (T+1, ...) (one longer than the actions), ``actions``
+    (T, ...), ``rewards``, ``terminations``, ``truncations`` (T,).  Row t of episode N becomes
+    the transition (observations[t], actions[t], observations[t+1]); ``terminals`` =
+    terminations, ``timeouts`` = truncations, ``episode_ids`` = ``segment_ids`` = N, episodes
+    in increasing N.  A dict observation (or action) space is stored as a group of datasets;
+    it is flattened by ``flatten_dict``: leaves in sorted-key order, depth first (nested keys
+    sorted at each level), each leaf reshaped to (T, -1) and concatenated.  If the metadata
+    names ``total_episodes`` / ``total_steps`` the file must hold that many.
+
+``load_d4rl_hdf5(path)``
+    A D4RL file: ``observations`` (N, D), ``actions`` (N, A), ``rewards``, ``terminals``,
+    ``timeouts`` (N,), optional ``next_observations`` (N, D).  Episodes end at rows where
+    ``terminals | timeouts`` (and at the last row).  Without ``next_observations`` the
+    successor of row t is ``observations[t + 1]`` inside an episode; the final row of an
+    episode has no recorded successor, so: a final row that is a *timeout* (or the file's
+    last row without a terminal) is dropped and the row before it becomes the episode's last
+    row, marked as a timeout; a final row that is *terminal* is kept with
+    ``next_observations = observations`` (never bootstrapped from, as it is terminal).
+
+Both return ``gt_rewards`` = the file's rewards, and raise ``DatasetError`` naming the file
+and the missing key for a truncated or unreadable file or a missing key.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import h5py
+import numpy as np
+
+from opal_pipeline.data.schema import DatasetError, TransitionDataset
+
+D4RL_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
+MINARI_EPISODE_KEYS = ("observations", "actions", "rewards", "terminations", "truncations")
+
+
+def flatten_dict(value: Any, rows: int | None = None) -> np.ndarray:
+    """(T, F) float32: a nested dict of arrays (T, ...) flattened in sorted-key order (depth
+    first), or an array (T, ...) reshaped to (T, -1)."""
+    if isinstance(value, dict):
+        parts = [flatten_dict(value[key], rows) for key in sorted(value)]
+        return np.concatenate(parts, axis=1) if parts else np.zeros((rows or 0, 0), np.float32)
+    arr = np.asarray(value)
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    return arr.reshape(arr.shape[0], -1).astype(np.float32)
+
+
+class FlattenDictObservation(gymnasium.ObservationWrapper):
+    """A dict-observation env with flat (F,) float32 observations, in ``flatten_dict`` order."""
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        sample = self.observation(env.observation_space.sample())
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, shape=sample.shape, dtype=np.float32)
+
+    def observation(self, observation: Any) -> np.ndarray:
+        def add_batch(v: Any) -> Any:
+            return {k: add_batch(x) for k, x in v.items()} if isinstance(v, dict) else np.asarray(v)[None]
+
+        return flatten_dict(add_batch(observation))[0]
+
+
+def _read(node: Any, source: str, key: str) -> Any:
+    """A dataset as an array, or a group as a nested dict of arrays."""
+    try:
+        if isinstance(node, h5py.Group):
+            return {name: _read(node[name], source, f"{key}/{name}") for name in node}
+        return node[()]
+    except (OSError, KeyError, RuntimeError) as err:
+        raise DatasetError(f"{source}: key '{key}' cannot be read; the file looks truncated ({err})") from None
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise DatasetError(f"{path}: not a readable HDF5 file; truncated or not HDF5 ({err})") from None
+
+
+def _get(group: Any, key: str, source: str, where: str = "") -> Any:
+    if key not in group:
+        raise DatasetError(f"{source}: missing key '{where}{key}'; expected keys "
+                           f"{list(D4RL_KEYS if not where else MINARI_EPISODE_KEYS)}")
+    return _read(group[key], source, f"{where}{key}")
+
+
+def _rows(arr: np.ndarray, n: int, source: str, key: str) -> np.ndarray:
+    if arr.shape[0] != n:
+        raise DatasetError(f"{source}: key '{key}' has {arr.shape[0]} rows; expected {n}")
+    return arr
+
+
+def load_minari(folder: Path | str) -> TransitionDataset:
+    """Read a Minari dataset folder (see the module docstring) as N transitions."""
+    folder = Path(folder)
+    data_dir = folder if (folder / "main_data.hdf5").exists() or folder.name == "data" else folder / "data"
+    meta_path, h5_path = data_dir / "metadata.json", data_dir / "main_data.hdf5"
+    if not meta_path.is_file():
+        raise DatasetError(f"{meta_path}: no such file; expected a Minari dataset folder (data/metadata.json)")
+    try:
+        metadata = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as err:
+        raise DatasetError(f"{meta_path}: not readable JSON ({err})") from None
+    source = str(h5_path)
+    with _open(h5_path) as f:
+        names = [n for n in f if re.fullmatch(r"episode_\d+", n)]
+        if not names:
+            raise DatasetError(f"{source}: no 'episode_N' groups; expected Minari episodes")
+        names.sort(key=lambda n: int(n.split("_")[1]))
+        expected = metadata.get("total_episodes")
+        if expected is not None and len(names) != int(expected):
+            raise DatasetError(f"{source}: holds {len(names)} episodes; metadata.json says total_episodes "
+                               f"= {expected} (missing key 'episode_{len(names)}'?); the file looks truncated")
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next", "act", "rew", "term", "trunc", "ids")}
+        for name in names:
+            group = f[name]
+            where = f"{name}/"
+            obs = flatten_dict(_get(group, "observations", source, where))
+            actions = flatten_dict(_get(group, "actions", source, where))
+            t = actions.shape[0]
+            if obs.shape[0] != t + 1:
+                raise DatasetError(f"{source}: key '{where}observations' has {obs.shape[0]} rows; expected "
+                                   f"{t + 1} (one more than '{where}actions')")
+            rewards = _rows(np.asarray(_get(group, "rewards", source, where)).reshape(-1), t, source,
+                            where + "rewards")
+            terms = _rows(np.asarray(_get(group, "terminations", source, where)).reshape(-1), t, source,
+                          where + "terminations")
+            truncs = _rows(np.asarray(_get(group, "truncations", source, where)).reshape(-1), t, source,
+                           where + "truncations")
+            parts["obs"].append(obs[:-1])
+            parts["next"].append(obs[1:])
+            parts["act"].append(actions)
+            parts["rew"].append(rewards)
+            parts["term"].append(terms)
+            parts["trunc"].append(truncs)
+            parts["ids"].append(np.full(t, int(name.split("_")[1]), dtype=np.int64))
+    total_steps = metadata.get("total_steps")
+    n = sum(len(a) for a in parts["act"])
+    if total_steps is not None and n != int(total_steps):
+        raise DatasetError(f"{source}: holds {n} steps; metadata.json says total_steps = {total_steps}")
+    ids = np.concatenate(parts["ids"])
+    try:
+        return TransitionDataset(
+            observations=np.concatenate(parts["obs"]), actions=np.concatenate(parts["act"]),
+            next_observations=np.concatenate(parts["next"]),
+            terminals=np.concatenate(parts["term"]).astype(bool),
+            timeouts=np.concatenate(parts["trunc"]).astype(bool),
+            episode_ids=ids, segment_ids=ids.copy(),
+            gt_rewards=np.concatenate(parts["rew"]).astype(np.float32),
+        )
+    except DatasetError as err:
+        raise DatasetError(str(err).replace("<arrays>", source)) from None
+
+
+def load_d4rl_hdf5(path: Path | str) -> TransitionDataset:
+    """Read a D4RL HDF5 file (see the module docstring) as transitions."""
+    path = Path(path)
+    source = str(path)
+    with _open(path) as f:
+        arrays = {key: np.asarray(_get(f, key, source)) for key in D4RL_KEYS}
+        next_obs = np.asarray(_read(f["next_observations"], source, "next_observations")) \
+            if "next_observations" in f else None
+    obs = arrays["observations"].reshape(arrays["observations"].shape[0], -1).astype(np.float32)
+    n = obs.shape[0]
+    actions = _rows(arrays["actions"].reshape(arrays["actions"].shape[0], -1), n, source, "actions")
+    actions = actions.astype(np.float32)
+    rewards = _rows(arrays["rewards"].reshape(-1), n, source, "rewards").astype(np.float32)
+    terminals = _rows(arrays["terminals"].reshape(-1), n, source, "terminals").astype(bool)
+    timeouts = _rows(arrays["timeouts"].reshape(-1), n, source, "timeouts").astype(bool)
+    ends = terminals | timeouts
+    ends[-1] = True
+    episode_ids = np.concatenate([[0], np.cumsum(ends[:-1])]).astype(np.int64)
+    if next_obs is not None:
+        next_observations = _rows(next_obs.reshape(next_obs.shape[0], -1), n, source,
+                                  "next_observations").astype(np.float32)
+        keep = np.ones(n, dtype=bool)
+    else:
+        next_observations = np.empty_like(obs)
+        next_observations[:-1] = obs[1:]
+        # Episode-final rows: terminal ones keep their own state as a placeholder successor;
+        # the others (timeouts, the file's last row) have none and are dropped.
+        next_observations[ends] = obs[ends]
+        keep = ~(ends & ~terminals)
+        # The row before a dropped one now ends its episode: it is a cut, not terminal.
+        dropped = np.flatnonzero(~keep)
+        before = dropped - 1
+        before = before[(before >= 0) & (episode_ids[np.maximum(before, 0)] == episode_ids[dropped])]
+        timeouts = timeouts.copy()
+        timeouts[before] = True
+    if not keep.any():
+        raise DatasetError(f"{source}: no transition has a recorded successor (every episode is one row long)")
+    episode_ids = episode_ids[keep]
+    _, episode_ids = np.unique(episode_ids, return_inverse=True)
+    episode_ids = episode_ids.astype(np.int64)
+    timeouts_kept = timeouts[keep]
+    try:
+        return TransitionDataset(
+            observations=obs[keep], actions=actions[keep], next_observations=next_observations[keep],
+            terminals=terminals[keep], timeouts=timeouts_kept, episode_ids=episode_ids,
+            segment_ids=episode_ids.copy(), gt_rewards=rewards[keep],
+        )
+    except DatasetError as err:
+        raise DatasetError(str(err).replace("<arrays>", source)) from None

@@ -1,0 +1,294 @@
+"""Building blocks of the Q-learning family (CQL, IQL, BCQ, BEAR), all seeded from a Generator.
+
+* ``EnsembleMLP``: E independent ReLU MLPs run as one stack of batched matmuls
+  (``torch.baddbmm``), so twin critics or a Q ensemble cost one kernel per layer, not E.
+* ``TanhGaussianActor``: SAC's squashed Gaussian (state-dependent std, tanh Jacobian in the
+  log-density), with cheap multi-sample draws that run the MLP once per state.
+* ``VAE``: the state-conditioned action VAE of BCQ and BEAR.
+* ``polyak``, ``hidden_sizes_ok``, and ``AlgorithmState``: the state-dict bookkeeping the four
+  algorithms share (modules, optimisers, the sampling generator, the update counter).
+
+Training-time sampling noise (policy samples, random actions, VAE latents) is drawn from a
+``torch.Generator`` the algorithm owns; its state is part of ``state_dict`` so a loaded
+algorithm continues exactly.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from opal_pipeline.rl.base import (
+    check_state_keys,
+    load_optimizer_tensors,
+    module_from_tensors,
+    module_tensors,
+    optimizer_tensors,
+)
+from opal_pipeline.rl.nets import LOG_2PI, mlp
+
+LOG_2 = math.log(2.0)
+ACT_SEED = 0
+"""Seed of the generator that sampling-based ``act`` (BCQ, BEAR) draws from on every call."""
+
+
+def hidden_sizes_ok(owner: str, **fields: Sequence[int]) -> None:
+    """ValueError naming the first field that is not a tuple of positive ints."""
+    for name, sizes in fields.items():
+        if not isinstance(sizes, tuple) or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in sizes
+        ):
+            raise ValueError(f"{owner}: '{name}' must be a tuple of positive ints (got {sizes!r})")
+
+
+# ---------------------------------------------------------------- ensembles of MLPs
+
+
+class EnsembleMLP(nn.Module):
+    """E ReLU MLPs (in_dim -> hidden... -> out_dim) with stacked weights (E, fan_in, fan_out).
+
+    ``forward`` takes (B, in_dim), shared by all members, or (E, B, in_dim), and returns
+    (E, B, out_dim). Each member gets PyTorch's default nn.Linear initialisation
+    (U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases) drawn from `generator`.
+    """
+
+    def __init__(
+        self, n_members: int, in_dim: int, hidden_sizes: Sequence[int], out_dim: int,
+        generator: torch.Generator,
+    ) -> None:
+        super().__init__()
+        self.n_members = n_members
+        widths = [in_dim, *hidden_sizes, out_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(widths[:-1], widths[1:]):
+            bound = 1.0 / math.sqrt(fan_in)
+            w = torch.empty(n_members, fan_in, fan_out).uniform_(-bound, bound, generator=generator)
+            b = torch.empty(n_members, 1, fan_out).uniform_(-bound, bound, generator=generator)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(self, x: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
+        """(B, in) or (E, B, in) -> (E, B, out). `detach_params`: gradients reach x only."""
+        if x.dim() == 2:
+            x = x.expand(self.n_members, *x.shape)
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if detach_params:
+                w, b = w.detach(), b.detach()
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+
+class QEnsemble(nn.Module):
+    """E critics Q_e(s, a): (B, D) obs and (B, A) actions -> (E, B) values."""
+
+    def __init__(
+        self, n_members: int, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int],
+        generator: torch.Generator,
+    ) -> None:
+        super().__init__()
+        self.net = EnsembleMLP(n_members, obs_dim + act_dim, hidden_sizes, 1, generator)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
+        return self.net(torch.cat([obs, actions], dim=-1), detach_params).squeeze(-1)
+
+
+def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau source, for all parameters at once."""
+    with torch.no_grad():
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+def frozen_copy(module: nn.Module) -> nn.Module:
+    """A deep copy of `module` whose parameters never require gradients (a target network)."""
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
+# ---------------------------------------------------------------- actors
+
+
+class TanhGaussianActor(nn.Module):
+    """pi(a|s) = tanh(N(mu(s), sigma(s)^2)) per action dimension (SAC / CQL / BEAR actor).
+
+    One MLP outputs (mu, log sigma); log sigma is clamped to ``log_std_bounds``. The log-density
+    includes the tanh Jacobian, computed stably as 2 (log 2 - u - softplus(-2u)).
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], generator: torch.Generator,
+        log_std_bounds: tuple[float, float] = (-20.0, 2.0),
+    ) -> None:
+        super().__init__()
+        self.act_dim = act_dim
+        self.log_std_min, self.log_std_max = log_std_bounds
+        self.net = mlp(obs_dim, hidden_sizes, 2 * act_dim, generator, output_scale=0.01)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, D) obs -> (mu (B, A), log sigma (B, A))."""
+        mu, log_std = self.net(obs).split(self.act_dim, dim=-1)
+        return mu, log_std.clamp(self.log_std_min, self.log_std_max)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, D) -> (B, A) tanh(mu(s)) in [-1, 1]."""
+        return torch.tanh(self(obs)[0])
+
+    @staticmethod
+    def sample_from(
+        mu: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator, n: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Reparameterised draws from (mu, log sigma) of shape (B, A).
+
+        Returns (actions, log pi (.,), pre-tanh u) with shapes (B, A), (B,), (B, A) when n is
+        None, else (B, n, A), (B, n), (B, n, A): n draws per state without rerunning the MLP.
+        """
+        if n is not None:
+            mu, log_std = mu.unsqueeze(1), log_std.unsqueeze(1)
+            shape = (mu.shape[0], n, mu.shape[-1])
+        else:
+            shape = mu.shape
+        eps = torch.randn(shape, generator=generator)
+        u = mu + eps * log_std.exp()
+        logp = (-0.5 * eps.square() - log_std - 0.5 * LOG_2PI
+                - 2.0 * (LOG_2 - u - F.softplus(-2.0 * u))).sum(dim=-1)
+        return torch.tanh(u), logp, u
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+        """(B,) log pi(a|s) of given (B, A) actions, clipped to (-1 + eps, 1 - eps) first."""
+        mu, log_std = self(obs)
+        u = torch.atanh(actions.clamp(-1.0 + eps, 1.0 - eps))
+        z = (u - mu) * torch.exp(-log_std)
+        return (-0.5 * z.square() - log_std - 0.5 * LOG_2PI
+                - 2.0 * (LOG_2 - u - F.softplus(-2.0 * u))).sum(dim=-1)
+
+
+# ---------------------------------------------------------------- generative model
+
+
+class VAE(nn.Module):
+    """Conditional VAE of behaviour actions (Fujimoto et al. 2019; Kumar et al. 2019).
+
+    Encoder (s, a) -> (mean, log std) of z (latent_dim), log std clamped to [-4, 15]; decoder
+    (s, z) -> a = tanh(raw). Decoding without a latent draws z ~ N(0, 1) clipped to
+    [-0.5, 0.5], as in BCQ.
+    """
+
+    def __init__(
+        self, obs_dim: int, act_dim: int, latent_dim: int, hidden_sizes: Sequence[int],
+        generator: torch.Generator,
+    ) -> None:
+        super().__init__()
+        self.latent_dim = latent_dim
+        self.encoder = mlp(obs_dim + act_dim, hidden_sizes, 2 * latent_dim, generator)
+        self.decoder = mlp(obs_dim + latent_dim, hidden_sizes, act_dim, generator)
+
+    def loss(
+        self, obs: torch.Tensor, actions: torch.Tensor, kl_weight: float, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(recon + kl_weight * KL, recon MSE, KL) for (B, D) obs and (B, A) actions."""
+        mean, log_std = self.encoder(torch.cat([obs, actions], dim=-1)).split(self.latent_dim, dim=-1)
+        log_std = log_std.clamp(-4.0, 15.0)
+        std = log_std.exp()
+        z = mean + std * torch.randn(mean.shape, generator=generator)
+        recon = torch.tanh(self.decoder(torch.cat([obs, z], dim=-1)))
+        recon_loss = (recon - actions).square().mean()
+        kl = -0.5 * (1.0 + 2.0 * log_std - mean.square() - std.square()).mean()
+        return recon_loss + kl_weight * kl, recon_loss, kl
+
+    def decode_raw(self, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """(B, D) obs -> (B, A) pre-tanh actions for z ~ clip(N(0, 1), -0.5, 0.5)."""
+        z = torch.randn((obs.shape[0], self.latent_dim), generator=generator).clamp(-0.5, 0.5)
+        return self.decoder(torch.cat([obs, z], dim=-1))
+
+    def decode(self, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """(B, D) obs -> (B, A) actions in [-1, 1] (see ``decode_raw``)."""
+        return torch.tanh(self.decode_raw(obs, generator))
+
+
+class Scalar(nn.Module):
+    """One learnable scalar (a log temperature or log Lagrange multiplier), as a module."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.value = nn.Parameter(torch.tensor(float(value)))
+
+    def forward(self) -> torch.Tensor:
+        return self.value
+
+
+def repeat_rows(x: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, k) -> (B * n, k), each row repeated n times consecutively (row b*n + j = x[b])."""
+    return x.unsqueeze(1).expand(x.shape[0], n, x.shape[1]).reshape(x.shape[0] * n, x.shape[1])
+
+
+# ---------------------------------------------------------------- state bookkeeping
+
+
+class AlgorithmState:
+    """The state-dict logic the Q-learning algorithms share.
+
+    Holds named modules and optimisers plus the sampling generator (None for an algorithm that
+    draws no training noise); ``save`` flattens them
+    with ``num_updates`` into safetensors-ready tensors, ``load`` checks keys and shapes
+    (ValueError naming `owner`) and restores everything, returning the update counter.
+    """
+
+    def __init__(
+        self, owner: str, modules: Mapping[str, nn.Module],
+        optimizers: Mapping[str, torch.optim.Optimizer], generator: torch.Generator | None,
+    ) -> None:
+        self.owner, self.modules, self.optimizers, self.generator = owner, modules, optimizers, generator
+
+    def _module_tensors(self) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        for prefix, module in self.modules.items():
+            out.update(module_tensors(prefix, module))
+        return out
+
+    def save(self, num_updates: int) -> dict[str, torch.Tensor]:
+        out = self._module_tensors()
+        for prefix, optimizer in self.optimizers.items():
+            out.update(optimizer_tensors(prefix, optimizer))
+        if self.generator is not None:
+            out["rng_state"] = self.generator.get_state().clone()
+        out["num_updates"] = torch.tensor(num_updates, dtype=torch.int64)
+        return out
+
+    def load(self, state: Mapping[str, torch.Tensor]) -> int:
+        expected = {**self._module_tensors(), "num_updates": torch.tensor(0)}
+        if self.generator is not None:
+            expected["rng_state"] = self.generator.get_state()
+        prefixes = tuple(p + "." for p in self.optimizers)
+        check_state_keys(self.owner, {k: v for k, v in state.items() if not k.startswith(prefixes)},
+                         expected)
+        for prefix, module in self.modules.items():
+            module_from_tensors(prefix, module, state)
+        for prefix, optimizer in self.optimizers.items():
+            load_optimizer_tensors(prefix, optimizer, state)
+        if self.generator is not None:
+            self.generator.set_state(state["rng_state"].clone())
+        return int(state["num_updates"])
+
+
+def observations_tensor(observations, obs_dim: int, owner: str) -> torch.Tensor:
+    """(B, obs_dim) float32 tensor from array-like observations; ValueError naming `owner`.act."""
+    obs = np.asarray(observations, dtype=np.float32)
+    if obs.ndim != 2 or obs.shape[1] != obs_dim:
+        raise ValueError(f"{owner}.act: observations have shape {obs.shape}; expected (B, {obs_dim})")
+    return torch.from_numpy(obs)
+
+
+def act_generator() -> torch.Generator:
+    """A fresh generator with a fixed seed, so sampling-based ``act`` is a pure function."""
+    return torch.Generator().manual_seed(ACT_SEED)
+

@@ -1,0 +1,70 @@
+from pathlib import Path
+
+import pytest
+
+from opal_pipeline.config.workflow import load_sweep
+from opal_pipeline.config.yaml_source import ConfigError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def write(tmp_path, text: str) -> Path:
+    path = tmp_path / "wf.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_shipped_workflows_load():
+    for path in (ROOT / "workflows").glob("*.yaml"):
+        sweep = load_sweep(path)
+        assert sweep.experiments(), path
+
+
+def test_grid_and_defaults(tiny_workflow):
+    sweep = load_sweep(tiny_workflow)
+    assert len(sweep.experiments()) == 4  # 2 methods + gt + zero, one seed
+    s = sweep.settings["maze2d-umaze"]
+    assert s.reward.ensemble_size == 3  # from the workflow
+    assert s.reward.initial_pairs == 5  # the task's default
+    assert s.rl.batch_size == 32
+
+
+def test_set_override_and_per_task_override(tmp_path, tiny_workflow):
+    sweep = load_sweep(tiny_workflow, ["seeds=[0, 1, 2]", "reward.rounds=7", "overrides.maze2d-umaze.rl.updates=9"])
+    assert sweep.seeds == (0, 1, 2)
+    assert sweep.settings["maze2d-umaze"].reward.rounds == 7
+    assert sweep.settings["maze2d-umaze"].rl.updates == 9
+
+
+def test_methods_imply_gt_baseline(tmp_path):
+    sweep = load_sweep(write(tmp_path, "tasks: [maze2d-umaze]\nmethods: [random]\nbaselines: []\n"))
+    assert sweep.baselines == ("gt",)
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("tasks: [maze2d-umaze\nseeds: [0]\n", "wf.yaml:2: YAML syntax error"),
+    ("tasks: [maze2d-umaze]\nseedz: [0]\n", "wf.yaml:2: 'seedz': unknown key; did you mean 'seeds'?"),
+    ("tasks: [maze2d-umaze]\nreward:\n  rounds: many\n", "wf.yaml:3: 'reward.rounds': got 'many'; expected int"),
+    ("tasks: [maze2d-umaze]\nreward:\n  roundz: 3\n", "'reward.roundz': unknown key; did you mean 'rounds'?"),
+    ("tasks: [maze2d-umazee]\n", "unknown name 'maze2d-umazee'; did you mean 'maze2d-umaze'?"),
+    ("tasks: [maze2d-umaze]\nmethods: [ensemble-disagrement]\n", "did you mean 'ensemble-disagreement'?"),
+    ("tasks: [maze2d-umaze]\nalgorithms: [awrr]\n", "unknown name 'awrr'"),
+    ("tasks: []\n", "'tasks': the list is empty"),
+    ("tasks: [maze2d-umaze]\nseeds: []\n", "'seeds': the list is empty"),
+    ("tasks: [maze2d-umaze]\nmethods: []\nbaselines: []\n", "the grid has no cell"),
+    ("tasks: [maze2d-umaze]\nrl:\n  params:\n    awr:\n      temprature: 1\n", "rl.params.awr"),
+    ("tasks: [maze2d-umaze]\nreward:\n  dropout: 1.5\n", "'reward.dropout': got 1.5"),
+    ("- just\n- a list\n", "must be a mapping"),
+])
+def test_bad_workflows_name_file_and_key(tmp_path, text, expected):
+    with pytest.raises(ConfigError) as err:
+        load_sweep(write(tmp_path, text))
+    assert expected in str(err.value)
+    assert "wf.yaml" in str(err.value)
+
+
+def test_bad_override_is_named(tiny_workflow):
+    with pytest.raises(ConfigError, match=r"'reward.rounds': got 'x'"):
+        load_sweep(tiny_workflow, ["reward.rounds=x"])
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        load_sweep(tiny_workflow, ["reward.rounds"])

@@ -1,0 +1,69 @@
+"""Resume is true: a rerun computes nothing; a change reruns exactly what lies below it."""
+
+import shutil
+
+from opal_pipeline.config.workflow import load_sweep
+from opal_pipeline.orchestration.sweep_runner import run_sweep
+
+
+def quiet(*args):
+    pass
+
+
+def test_rerun_computes_nothing_and_changes_rerun_only_downstream(tiny_workflow, store):
+    first = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    assert first.ok and first.count("computed") == len(first.dag.nodes) == 15
+    assert first.table and "maze2d-umaze (awr)" in first.table
+
+    again = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    assert again.count("computed") == 0 and again.count("cached") == 15
+    assert [s.normalized for s in again.scores] == [s.normalized for s in first.scores]
+
+    changed = run_sweep(load_sweep(tiny_workflow, ["rl.updates=60"]), str(store), executor="serial", printer=quiet)
+    assert changed.computed_stages() == ["evaluate"] * 4 + ["policy"] * 4
+
+    reward = run_sweep(load_sweep(tiny_workflow, ["reward.rounds=1"]), str(store), executor="serial", printer=quiet)
+    assert reward.computed_stages() == sorted(["reward"] * 2 + ["relabel"] * 2 + ["policy"] * 2 + ["evaluate"] * 2)
+
+
+def test_interrupted_sweep_recomputes_only_unfinished(tiny_workflow, store):
+    full = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    # Simulate a kill after the reward stages: drop every artifact below them.
+    for stage in ("relabel", "policy", "evaluate"):
+        shutil.rmtree(store / "artifacts" / stage)
+    resumed = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    assert resumed.count("cached") == 4  # dataset, pool, 2 reward models
+    assert sorted(resumed.computed_stages()) == sorted(["relabel"] * 2 + ["policy"] * 4 + ["evaluate"] * 5)
+    assert [s.normalized for s in resumed.scores] == [s.normalized for s in full.scores]
+
+
+def test_failed_stage_skips_dependents_and_retry_finishes(tiny_workflow, store, monkeypatch):
+    from opal_pipeline.stages import registry
+    from opal_pipeline.stages.base import StageDef
+
+    original = registry.STAGES["reward"]
+
+    def broken(ctx):
+        if ctx.params["method"] == "random":
+            raise RuntimeError("injected failure")
+        return original.run(ctx)
+
+    monkeypatch.setitem(registry.STAGES, "reward", StageDef("reward", original.version, broken))
+    failed = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    assert not failed.ok
+    assert failed.count("failed") == 1 and failed.count("skipped") == 3  # relabel, policy, evaluate
+    assert "injected failure" in next(o.error for o in failed.outcomes.values() if o.status == "failed")
+    assert failed.count("computed") == 11  # every independent cell finished
+    monkeypatch.setitem(registry.STAGES, "reward", original)
+    retry = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
+    assert retry.ok and sorted(retry.computed_stages()) == ["evaluate", "policy", "relabel", "reward"]
+
+
+def test_policy_rounds_reuse_one_reward_model(tiny_workflow, store):
+    sweep = load_sweep(tiny_workflow, ["reward.policy_rounds=[0, 1]", "methods=[ensemble-disagreement]"])
+    assert [e.round for e in sweep.experiments() if e.method == "ensemble-disagreement"] == [None, 0, 1]
+    result = run_sweep(sweep, str(store), executor="serial", printer=quiet)
+    assert result.ok
+    assert result.computed_stages().count("reward") == 1 and result.computed_stages().count("relabel") == 3
+    # the table holds last-round cells only; the round cells still get normalized scores
+    assert sum(1 for s in result.scores if s.round is not None) == 2

@@ -1,0 +1,77 @@
+"""The command line: bad input fails before any work, naming file and key; a good sweep runs."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from opal_pipeline.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+def test_bad_workflow_exits_nonzero_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tasks: [maze2d-umaze]\nreward:\n  roundz: 3\n")
+    store = tmp_path / "store"
+    result = runner.invoke(app, ["sweep", str(bad), "--store", str(store)])
+    assert result.exit_code == 2
+    assert "bad.yaml:3: 'reward.roundz': unknown key; did you mean 'rounds'?" in result.output
+    assert not store.exists()
+
+
+def test_bad_override_exits_nonzero(tmp_path):
+    result = runner.invoke(app, ["sweep", str(ROOT / "workflows/tiny.yaml"), "--store", str(tmp_path / "s"),
+                                 "--set", "seeds=zero"])
+    assert result.exit_code == 2 and "'seeds'" in result.output
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_sweep_then_status(tmp_path):
+    store = tmp_path / "store"
+    result = runner.invoke(app, ["sweep", str(ROOT / "workflows/tiny.yaml"), "--store", str(store),
+                                 "--executor", "serial"])
+    assert result.exit_code == 0, result.output
+    assert "| maze2d-umaze (awr) |" in result.output and "15 computed" in result.output
+    status = runner.invoke(app, ["status", str(ROOT / "workflows/tiny.yaml"), "--store", str(store)])
+    assert "15/15 stages done" in status.output
+
+
+@pytest.mark.slow
+def test_driver_killed_mid_sweep_resumes_without_recomputing(tmp_path):
+    """SIGKILL the driver (Ray executor) once a few stages are done; the rerun computes only
+    the rest, and the MLflow runs it left RUNNING are marked KILLED, then finished."""
+    store = tmp_path / "store"
+    command = [sys.executable, "-m", "opal_pipeline.cli", "sweep", str(ROOT / "workflows/tiny.yaml"),
+               "--store", str(store)]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 180
+    while time.time() < deadline and len(list((store / "artifacts").glob("*/*/manifest.json"))) < 4:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = {p.parent.name for p in (store / "artifacts").glob("*/*/manifest.json")}
+    assert 4 <= len(done_before) < 15
+
+    from opal_pipeline.config.workflow import load_sweep
+    from opal_pipeline.orchestration.sweep_runner import run_sweep
+    from opal_pipeline.tracking.mlflow_tracker import MlflowTracker, default_tracking_uri
+
+    tracker = MlflowTracker(default_tracking_uri(store), "tiny")
+    assert any(r.info.status == "RUNNING" for r in tracker.client.search_runs([tracker.experiment_id]))
+    result = run_sweep(load_sweep(ROOT / "workflows/tiny.yaml"), str(store), tracker, executor="serial",
+                       printer=lambda *a: None)
+    assert result.ok
+    computed = {k for k, o in result.outcomes.items() if o.status == "computed"}
+    assert not computed & done_before
+    assert len(computed) + len(done_before) == 15
+    runs = tracker.client.search_runs([tracker.experiment_id])
+    assert all(r.info.status == "FINISHED" for r in runs)
+    assert any(r.data.tags.get("opal.killed_attempts") == "1" for r in runs)

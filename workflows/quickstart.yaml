@@ -1,0 +1,24 @@
+# The quickstart: OPAL on a regenerated maze2d-umaze, random (T-REX) queries against
+# ensemble disagreement, with the ground-truth and zero-reward baselines, 2 seeds.
+# Sized to finish in under 10 minutes on 2 cores; table2.yaml is the paper's scale.
+name: quickstart
+description: OPAL on maze2d-umaze (100k transitions), random vs ensemble-disagreement, AWR, 2 seeds
+tasks: [maze2d-umaze]
+methods: [random, ensemble-disagreement]
+baselines: [gt, zero]
+algorithms: [awr]
+seeds: [0, 1]
+dataset:
+  steps: 100000
+queries:
+  snippet_length: 50
+  pool_snippets: 1000
+  pool_pairs: 5000
+  heldout_pairs: 300
+reward:
+  rounds: 10
+  correlation_sample: 10000
+rl:
+  updates: 10000
+evaluation:
+  episodes: 20
