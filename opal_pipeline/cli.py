@@ -114,6 +114,15 @@ def ui(
     raise typer.Exit(subprocess.call(command, env=env))
 
 
+def _register_subcommands() -> None:
+    from opal_pipeline import cli_datasets
+
+    cli_datasets.register(app)
+
+
+_register_subcommands()
+
+
 def main() -> None:
     app()
 

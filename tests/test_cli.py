@@ -39,9 +39,9 @@ def test_sweep_then_status(tmp_path):
     result = runner.invoke(app, ["sweep", str(ROOT / "workflows/tiny.yaml"), "--store", str(store),
                                  "--executor", "serial"])
     assert result.exit_code == 0, result.output
-    assert "| maze2d-umaze (awr) |" in result.output and "15 computed" in result.output
+    assert "| maze2d-umaze (awr) |" in result.output and "16 computed" in result.output
     status = runner.invoke(app, ["status", str(ROOT / "workflows/tiny.yaml"), "--store", str(store)])
-    assert "15/15 stages done" in status.output
+    assert "16/16 stages done" in status.output
 
 
 @pytest.mark.slow
@@ -58,7 +58,7 @@ def test_driver_killed_mid_sweep_resumes_without_recomputing(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     done_before = {p.parent.name for p in (store / "artifacts").glob("*/*/manifest.json")}
-    assert 4 <= len(done_before) < 15
+    assert 4 <= len(done_before) < 16
 
     from opal_pipeline.config.workflow import load_sweep
     from opal_pipeline.orchestration.sweep_runner import run_sweep
@@ -71,7 +71,7 @@ def test_driver_killed_mid_sweep_resumes_without_recomputing(tmp_path):
     assert result.ok
     computed = {k for k, o in result.outcomes.items() if o.status == "computed"}
     assert not computed & done_before
-    assert len(computed) + len(done_before) == 15
+    assert len(computed) + len(done_before) == 16
     runs = tracker.client.search_runs([tracker.experiment_id])
     assert all(r.info.status == "FINISHED" for r in runs)
     assert any(r.data.tags.get("opal.killed_attempts") == "1" for r in runs)

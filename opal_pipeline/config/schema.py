@@ -24,7 +24,8 @@ class DatasetConfig:
     steps: int = doc_field(1_000_000, "transitions to generate (paper: 1M)")
     seed: int = doc_field(0, "seed of the data generator; one dataset serves every experiment seed")
     action_noise: float = doc_field(0.5, "std of the Gaussian noise added to the controller's actions")
-    path: str | None = doc_field(None, "a Parquet file (opal-pipe ingest) used instead of generating")
+    path: str | None = doc_field(None, "a dataset used instead of generating: Parquet, Minari folder or D4RL HDF5")
+    supervisor: str | None = doc_field(None, "module:function scoring each transition: your own ground truth")
 
     def check(self, where: Where) -> None:
         _positive(where, steps=self.steps)
@@ -62,7 +63,7 @@ class RewardConfig:
     rationality: float = doc_field(1.0, "Bradley-Terry rationality beta used by information gain")
     correlation_sample: int = doc_field(20000, "transitions sampled for reward/gt_correlation")
     policy_rounds: list[int] = doc_field([], "earlier rounds whose reward also gets a policy (the last always does)")
-    threads: int = doc_field(2, "torch threads (and Ray CPUs) of the reward stage")
+    threads: int = doc_field(1, "torch threads (and Ray CPUs) of the reward stage")
 
     def check(self, where: Where) -> None:
         _positive(where, ensemble_size=self.ensemble_size, dropout_passes=self.dropout_passes,

@@ -7,6 +7,7 @@ the workflow's sections, then the workflow's `overrides: {TASK: {section: ...}}`
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,6 +118,28 @@ def _sections(raw: dict[str, Any], where: Where) -> dict[str, Any]:
     return sections
 
 
+def _resolve_supervisor(spec: str, task: str, workflow: Path, where: Where) -> str:
+    """Check `spec` now (before any work) and return it as 'ABSOLUTE_FILE.py:function', so
+    that every worker imports the same file whatever its working folder."""
+    import inspect
+
+    from opal_pipeline.data.supervisors import SupervisorError, load_supervisor
+    from opal_pipeline.data.tasks import get_task
+
+    probe = get_task(task).make_env(None)
+    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    probe.close()
+    try:
+        supervisor = load_supervisor(spec, workflow.resolve().parent, obs_dim, act_dim)
+    except SupervisorError as err:
+        raise ConfigError(f"{where.describe()}: {err}") from None
+    if supervisor.kind != "transition":
+        raise ConfigError(f"{where.describe()}: '{spec}' compares snippets; a workflow's supervisor must score "
+                          f"transitions (score(next_observations[, actions[, observations]]) -> (N,))")
+    source = inspect.getsourcefile(supervisor.function)
+    return f"{Path(source).resolve()}:{spec.split(':')[1]}"
+
+
 def load_sweep(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -> SweepConfig:
     """Read, override, validate and resolve a workflow; ConfigError before any work starts."""
     from opal_pipeline.data.tasks import TASKS
@@ -176,6 +199,16 @@ def load_sweep(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) ->
         for name in resolved.rl.params:
             if name not in ALGORITHMS:
                 raise unknown_key_error(name, sorted(ALGORITHMS), where.child("rl").child("params"))
+        if resolved.dataset.supervisor:
+            resolved = dataclasses.replace(resolved, dataset=dataclasses.replace(
+                resolved.dataset, supervisor=_resolve_supervisor(resolved.dataset.supervisor, task, path,
+                                                                 where.child("dataset").child("supervisor"))))
+        if TASKS[task].needs_data and not resolved.dataset.path:
+            raise ConfigError(f"{where.child('tasks').describe()}: task '{task}' cannot be generated here "
+                              f"(needs data): set overrides.{task}.dataset.path to its Minari/D4RL file")
+        if resolved.dataset.path and not Path(resolved.dataset.path).exists():
+            raise ConfigError(f"{where.child('dataset').child('path').describe()}: no such file or folder "
+                              f"'{resolved.dataset.path}'")
         settings[task] = resolved
 
     return SweepConfig(

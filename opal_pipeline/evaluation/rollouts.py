@@ -49,6 +49,26 @@ def rollout_returns(make_env: Callable[[int | None], gymnasium.Env], policy: Pol
             env.close()
 
 
+class ScoredEnv(gymnasium.Wrapper):
+    """An env whose reward is a supervisor's score(observations (1, D), actions (1, A), next_observations (1, D))."""
+
+    def __init__(self, env: gymnasium.Env, score: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]):
+        super().__init__(env)
+        self.score = score
+        self._obs: np.ndarray | None = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = np.asarray(obs, dtype=np.float32)
+        return obs, info
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        prev, self._obs = self._obs, np.asarray(obs, dtype=np.float32)
+        reward = float(self.score(prev[None], np.asarray(action, dtype=np.float32)[None], self._obs[None])[0])
+        return obs, reward, terminated, truncated, info
+
+
 def random_policy(action_space: gymnasium.spaces.Box, seed: int) -> Policy:
     """A uniform random policy over a Box action space (the 0 of normalized scores)."""
     rng = np.random.default_rng(seed)

@@ -66,13 +66,36 @@ class Dag:
         return seen
 
 
-def dataset_params(task: str, experiment: Experiment) -> dict[str, Any]:
+def _content_hash(path: Path) -> str:
+    """sha256 of a file, or of a folder's files (a Minari dataset) in name order."""
+    if path.is_file():
+        return file_sha256(path)
+    parts = [f"{p.relative_to(path)}:{file_sha256(p)}" for p in sorted(path.rglob("*")) if p.is_file()]
+    return stage_key("folder", 1, {"files": parts}, {})
+
+
+def transitions_params(task: str, experiment: Experiment) -> dict[str, Any]:
+    """Keyed by the data recipe, not the task: tasks that share a recipe share its data."""
+    from opal_pipeline.data.tasks import get_task
+
     cfg = experiment.settings.dataset
-    params: dict[str, Any] = {"task": task, "steps": cfg.steps, "seed": cfg.seed, "action_noise": cfg.action_noise}
-    if cfg.path:
-        # A user's file is keyed by its content, not its name.
-        params = {"task": task, "path": str(Path(cfg.path).resolve()), "sha256": file_sha256(cfg.path)}
-    return params
+    if cfg.path:  # a user's file is keyed by its content, not its name
+        path = Path(cfg.path).resolve()
+        return {"path": str(path), "sha256": _content_hash(path)}
+    recipe = get_task(task).data_recipe or task
+    return {"recipe": recipe, "steps": cfg.steps, "seed": cfg.seed, "action_noise": cfg.action_noise}
+
+
+def supervisor_params(experiment: Experiment) -> dict[str, Any]:
+    spec = experiment.settings.dataset.supervisor
+    if not spec:
+        return {"supervisor": None}
+    return {"supervisor": spec, "supervisor_sha256": file_sha256(spec.rsplit(":", 1)[0])}
+
+
+def get_task_recipe_label(task: str, experiment: Experiment) -> str:
+    params = transitions_params(task, experiment)
+    return Path(params["path"]).name if "path" in params else params["recipe"]
 
 
 def build_dag(sweep: SweepConfig) -> Dag:
@@ -82,9 +105,12 @@ def build_dag(sweep: SweepConfig) -> Dag:
         s = experiment.settings
         task, seed = experiment.task, experiment.seed
         cell = Cell(experiment)
-        dataset = dag.add("dataset", dataset_params(task, experiment), {}, 1, task)
+        transitions = dag.add("transitions", transitions_params(task, experiment), {}, 1,
+                              get_task_recipe_label(task, experiment))
+        dataset = dag.add("dataset", {"task": task, **supervisor_params(experiment)}, {"transitions": transitions},
+                          1, task)
         eval_params = {"task": task, "episodes": s.evaluation.episodes, "max_steps": s.evaluation.max_steps,
-                       "seed": s.evaluation.seed}
+                       "seed": s.evaluation.seed, **supervisor_params(experiment)}
         cell.random_eval = dag.add("evaluate", {**eval_params, "policy": "random"}, {}, 1, f"{task}/random-policy")
         cell.nodes["dataset"] = dataset
         policy_inputs = {"dataset": dataset}

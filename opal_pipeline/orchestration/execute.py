@@ -14,13 +14,14 @@ from typing import Callable
 import torch
 
 from opal_pipeline.orchestration.dag import Node
+from opal_pipeline.orchestration.faults import maybe_crash
 from opal_pipeline.preference.labelers import Labeler
 from opal_pipeline.stages.base import StageContext, StageOutput
 from opal_pipeline.stages.registry import STAGES
 from opal_pipeline.store.artifact_store import ArtifactStore
 
 # The stage that produces each input role.
-ROLE_STAGE = {"dataset": "dataset", "pool": "query_pool", "reward": "reward", "rewards": "relabel",
+ROLE_STAGE = {"transitions": "transitions", "dataset": "dataset", "pool": "query_pool", "reward": "reward", "rewards": "relabel",
               "policy": "policy"}
 
 
@@ -59,8 +60,10 @@ def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict]
         with store.publishing(node.stage, node.key, manifest) as out:
             ctx = StageContext(params=node.params, inputs=inputs, out=out, seed=node.seed, threads=node.threads,
                                labeler_for=labeler_for, progress=progress or (lambda message: None))
+            maybe_crash(node.stage, "start")
             output = stage.run(ctx)
             output.write(out)
+            maybe_crash(node.stage, "write")
             manifest["wall_s"] = time.perf_counter() - start
     except Exception as err:  # reported per node; dependents are skipped by the runner
         detail = traceback.format_exc(limit=6)

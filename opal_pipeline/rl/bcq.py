@@ -33,6 +33,7 @@ from opal_pipeline.rl.modules import (
     act_generator,
     frozen_copy,
     hidden_sizes_ok,
+    in_chunks,
     observations_tensor,
     polyak,
     repeat_rows,
@@ -145,7 +146,8 @@ class BCQ:
         """(B,) soft clipped double-Q target, maximised over n perturbed VAE proposals."""
         n, batch_size = self.config.n_target_samples, next_n.shape[0]
         next_rep = repeat_rows(next_n, n)
-        proposals = self.actor_target(next_rep, self.vae.decode(next_rep, self.generator))
+        proposals = in_chunks(
+            lambda obs: self.actor_target(obs, self.vae.decode(obs, self.generator)), next_rep)
         q = self.critic_target(next_rep, proposals)                               # (2, B n)
         lam = self.config.lmbda
         soft = lam * q.min(dim=0).values + (1.0 - lam) * q.max(dim=0).values

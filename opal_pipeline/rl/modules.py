@@ -36,6 +36,8 @@ from opal_pipeline.rl.nets import LOG_2PI, mlp
 LOG_2 = math.log(2.0)
 ACT_SEED = 0
 """Seed of the generator that sampling-based ``act`` (BCQ, BEAR) draws from on every call."""
+CHUNK_ROWS = 2048
+"""Row-chunk size of large forward passes (EnsembleMLP, ``in_chunks``)."""
 
 
 def hidden_sizes_ok(owner: str, **fields: Sequence[int]) -> None:
@@ -75,13 +77,26 @@ class EnsembleMLP(nn.Module):
             self.biases.append(nn.Parameter(b))
 
     def forward(self, x: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
-        """(B, in) or (E, B, in) -> (E, B, out). `detach_params`: gradients reach x only."""
+        """(B, in) or (E, B, in) -> (E, B, out). `detach_params`: gradients reach x only.
+
+        More than ``CHUNK_ROWS`` rows run in chunks of that many (cache-sized matmuls: ~15%
+        faster on CPU for CQL's 8k-row critic passes).
+        """
         if x.dim() == 2:
             x = x.expand(self.n_members, *x.shape)
+        if x.shape[1] > CHUNK_ROWS:
+            size = math.ceil(x.shape[1] / math.ceil(x.shape[1] / CHUNK_ROWS))  # even chunks
+            return torch.cat([self._forward(c, detach_params) for c in x.split(size, dim=1)], dim=1)
+        return self._forward(x, detach_params)
+
+    def _forward(self, x: torch.Tensor, detach_params: bool) -> torch.Tensor:
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             if detach_params:
                 w, b = w.detach(), b.detach()
+            if i == last and w.shape[-1] == 1:
+                # A scalar head as multiply-and-sum: ~2.5x faster than a (fan_in x 1) bmm.
+                return (x * w.transpose(1, 2)).sum(dim=-1, keepdim=True) + b
             x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.relu(x)
@@ -224,6 +239,19 @@ class Scalar(nn.Module):
 
     def forward(self) -> torch.Tensor:
         return self.value
+
+
+def in_chunks(fn, *tensors: torch.Tensor, rows: int = CHUNK_ROWS) -> torch.Tensor:
+    """fn(*chunks) over row chunks of `tensors` (same first dim), concatenated along dim 0.
+
+    For big no-grad forward passes (e.g. a VAE decoding n proposals per next state), where
+    cache-sized matmuls are faster on CPU than one large one.
+    """
+    n = tensors[0].shape[0]
+    if n <= rows:
+        return fn(*tensors)
+    size = math.ceil(n / math.ceil(n / rows))  # even chunks
+    return torch.cat([fn(*chunk) for chunk in zip(*(t.split(size) for t in tensors))], dim=0)
 
 
 def repeat_rows(x: torch.Tensor, n: int) -> torch.Tensor:

@@ -1,34 +1,37 @@
-"""Stage `dataset`: generate a task's data (or validate a user's file) as dataset.parquet."""
+"""Stage `dataset`: a task's view of its recipe's transitions, with its ground truth.
+
+`gt_rewards` becomes the task's own score (or the workflow's `dataset.supervisor`); the
+reward learner never reads it, only the oracle, the baselines and the metrics do.
+"""
 
 from __future__ import annotations
 
-import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from opal_pipeline.data.schema import read_parquet, write_parquet
+from opal_pipeline.data.supervisors import load_supervisor
 from opal_pipeline.data.tasks import get_task
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
+from opal_pipeline.stages.transitions import TRANSITIONS_FILE
 
 DATASET_FILE = "dataset.parquet"
 
 
 def run(ctx: StageContext) -> StageOutput:
     p = ctx.params
-    start = time.perf_counter()
-    if p.get("path"):
-        data = read_parquet(Path(p["path"]))
+    data = read_parquet(ctx.inputs["transitions"].file(TRANSITIONS_FILE))
+    if p.get("supervisor"):
+        supervisor = load_supervisor(p["supervisor"], Path.cwd(), data.obs_dim, data.act_dim)
+        scores = supervisor.score(data.observations, data.actions, data.next_observations)
+        data = replace(data, gt_rewards=scores.astype(np.float32))
     else:
-        data = get_task(p["task"]).generate(p["steps"], p["seed"], p["action_noise"])
-    elapsed = time.perf_counter() - start
+        data = get_task(p["task"]).relabel(data)
     write_parquet(data, ctx.out / DATASET_FILE)
-    return StageOutput(metrics={
-        "dataset/transitions": len(data),
-        "dataset/episodes": int(len(np.unique(data.episode_ids))),
-        "dataset/gt_reward_mean": float(data.gt_rewards.mean()),
-        "dataset/transitions_per_s": len(data) / max(elapsed, 1e-9),
-    })
+    return StageOutput(metrics={"dataset/gt_reward_mean": float(data.gt_rewards.mean()),
+                                "dataset/gt_reward_std": float(data.gt_rewards.std())})
 
 
-STAGE = StageDef("dataset", 1, run)
+STAGE = StageDef("dataset", 2, run)

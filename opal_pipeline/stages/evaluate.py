@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -24,7 +26,17 @@ def run(ctx: StageContext) -> StageOutput:
         probe = task.make_env(None)
         act = random_policy(probe.action_space, p["seed"])
         probe.close()
-    result = rollout_returns(task.make_env, act, p["episodes"], p["seed"], max_steps)
+    make_env = task.make_env
+    if p.get("supervisor"):
+        from opal_pipeline.data.supervisors import load_supervisor
+        from opal_pipeline.evaluation.rollouts import ScoredEnv
+
+        probe = task.make_env(None)
+        supervisor = load_supervisor(p["supervisor"], Path.cwd(), probe.observation_space.shape[0],
+                                     probe.action_space.shape[0])
+        probe.close()
+        make_env = lambda seed: ScoredEnv(task.make_env(seed), supervisor.score)  # noqa: E731
+    result = rollout_returns(make_env, act, p["episodes"], p["seed"], max_steps)
     pq.write_table(pa.table({"episode": np.arange(len(result.returns)), "return": result.returns,
                              "length": result.lengths}), ctx.out / RETURNS_FILE)
     return StageOutput(metrics={"eval/return": float(result.returns.mean()),

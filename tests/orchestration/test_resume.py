@@ -12,11 +12,11 @@ def quiet(*args):
 
 def test_rerun_computes_nothing_and_changes_rerun_only_downstream(tiny_workflow, store):
     first = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
-    assert first.ok and first.count("computed") == len(first.dag.nodes) == 15
+    assert first.ok and first.count("computed") == len(first.dag.nodes) == 16
     assert first.table and "maze2d-umaze (awr)" in first.table
 
     again = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
-    assert again.count("computed") == 0 and again.count("cached") == 15
+    assert again.count("computed") == 0 and again.count("cached") == 16
     assert [s.normalized for s in again.scores] == [s.normalized for s in first.scores]
 
     changed = run_sweep(load_sweep(tiny_workflow, ["rl.updates=60"]), str(store), executor="serial", printer=quiet)
@@ -32,7 +32,7 @@ def test_interrupted_sweep_recomputes_only_unfinished(tiny_workflow, store):
     for stage in ("relabel", "policy", "evaluate"):
         shutil.rmtree(store / "artifacts" / stage)
     resumed = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
-    assert resumed.count("cached") == 4  # dataset, pool, 2 reward models
+    assert resumed.count("cached") == 5  # transitions, dataset, pool, 2 reward models
     assert sorted(resumed.computed_stages()) == sorted(["relabel"] * 2 + ["policy"] * 4 + ["evaluate"] * 5)
     assert [s.normalized for s in resumed.scores] == [s.normalized for s in full.scores]
 
@@ -53,7 +53,7 @@ def test_failed_stage_skips_dependents_and_retry_finishes(tiny_workflow, store, 
     assert not failed.ok
     assert failed.count("failed") == 1 and failed.count("skipped") == 3  # relabel, policy, evaluate
     assert "injected failure" in next(o.error for o in failed.outcomes.values() if o.status == "failed")
-    assert failed.count("computed") == 11  # every independent cell finished
+    assert failed.count("computed") == 12  # every independent cell finished
     monkeypatch.setitem(registry.STAGES, "reward", original)
     retry = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
     assert retry.ok and sorted(retry.computed_stages()) == ["evaluate", "policy", "relabel", "reward"]
