@@ -35,21 +35,72 @@ def _load(workflow: Path, overrides: Optional[List[str]]):
         _fail(str(err))
 
 
+EXECUTOR_OPTION = typer.Option("ray", help="ray (parallel, default) or serial (in-process)")
+ADDRESS_OPTION = typer.Option(None, help="an existing Ray cluster (auto, host:port, ray://...)")
+NO_TRACKING_OPTION = typer.Option(False, "--no-tracking", help="do not log to MLflow")
+
+
 @app.command()
 def sweep(
     workflow: Path = typer.Argument(..., help="workflow YAML, e.g. workflows/quickstart.yaml"),
     store: Path = STORE_OPTION,
     tracking_uri: Optional[str] = TRACKING_OPTION,
     set_: Optional[List[str]] = SET_OPTION,
-    executor: str = typer.Option("ray", help="ray (parallel, default) or serial (in-process)"),
-    address: Optional[str] = typer.Option(None, help="an existing Ray cluster (auto, host:port, ray://...)"),
-    no_tracking: bool = typer.Option(False, "--no-tracking", help="do not log to MLflow"),
+    executor: str = EXECUTOR_OPTION,
+    address: Optional[str] = ADDRESS_OPTION,
+    no_tracking: bool = NO_TRACKING_OPTION,
 ) -> None:
     """Run (or resume) every cell of a workflow; finished stages come from the store."""
+    _run(_load(workflow, set_), store, tracking_uri, executor, address, no_tracking)
+
+
+@app.command()
+def audit(
+    dataset: str = typer.Argument(..., help="a task name, or a dataset file (Parquet, Minari folder, D4RL HDF5)"),
+    task: Optional[str] = typer.Option(None, help="the task whose env evaluates a dataset file"),
+    algorithms: str = typer.Option("awr", help="comma-separated offline RL algorithms"),
+    seeds: str = typer.Option("0,1,2", help="comma-separated seeds"),
+    threshold: float = typer.Option(25.0, help="degradation % above which reward learning matters"),
+    store: Path = STORE_OPTION,
+    tracking_uri: Optional[str] = TRACKING_OPTION,
+    set_: Optional[List[str]] = SET_OPTION,
+    executor: str = EXECUTOR_OPTION,
+    address: Optional[str] = ADDRESS_OPTION,
+    no_tracking: bool = NO_TRACKING_OPTION,
+) -> None:
+    """Does this dataset need a learned reward? Offline RL on GT vs average vs zero reward
+    (the paper's Table 1) and the degradation %."""
+    from opal_pipeline.config.workflow import sweep_from_mapping
+    from opal_pipeline.data.tasks import TASKS
+
+    is_task = dataset in TASKS
+    if not is_task and task is None:
+        _fail(f"'{dataset}' is not a task name ({', '.join(sorted(TASKS))}); for a dataset file, name the "
+              f"task whose environment evaluates it with --task")
+    task_name = dataset if is_task else task
+    if not is_task and not Path(dataset).exists():
+        _fail(f"{dataset}: no such file or folder")
+    try:
+        mapping = {"name": f"audit-{Path(dataset).stem if not is_task else dataset}", "tasks": [task_name],
+                   "methods": [], "baselines": ["gt", "avg", "zero"],
+                   "algorithms": [a.strip() for a in algorithms.split(",") if a.strip()],
+                   "seeds": [int(s) for s in seeds.split(",") if s.strip()]}
+    except ValueError:
+        _fail(f"--seeds: got '{seeds}'; expected comma-separated integers, e.g. 0,1,2")
+    if not is_task:
+        mapping["dataset"] = {"path": str(Path(dataset).resolve())}
+    try:
+        config = sweep_from_mapping(mapping, Path(f"<audit {dataset}>"), set_ or [])
+    except ConfigError as err:
+        _fail(str(err))
+    _run(config, store, tracking_uri, executor, address, no_tracking, threshold=threshold)
+
+
+def _run(config, store: Path, tracking_uri: Optional[str], executor: str, address: Optional[str],
+         no_tracking: bool, threshold: float = 25.0):
     from opal_pipeline.orchestration.sweep_runner import run_sweep
     from opal_pipeline.tracking.base import NullTracker
 
-    config = _load(workflow, set_)
     if executor not in ("ray", "serial"):
         _fail(f"--executor: got '{executor}'; expected 'ray' or 'serial'")
     store.mkdir(parents=True, exist_ok=True)
@@ -62,16 +113,22 @@ def sweep(
         typer.echo(f"tracking: {uri} (experiment '{config.name}')")
     typer.echo(f"sweep '{config.name}': {len(config.experiments())} cells; store {store.resolve()}")
     try:
-        result = run_sweep(config, str(store), tracker, executor=executor, address=address)
+        result = run_sweep(config, str(store), tracker, executor=executor, address=address,
+                           degradation_threshold=threshold)
     except DatasetError as err:
         _fail(str(err))
     typer.echo("")
     typer.echo(f"normalized score (GT-reward {', '.join(config.algorithms)} = 100, random policy = 0), mean ± std over seeds:")
     typer.echo(result.table)
+    if result.degradation_table:
+        typer.echo(f"\nreward sensitivity (Table 1 layout: raw returns, mean over seeds; "
+                   f"suited to reward learning above {threshold:g}% degradation):")
+        typer.echo(result.degradation_table)
     typer.echo(f"\n{result.count('computed')} computed, {result.count('cached')} cached, "
                f"{result.count('failed')} failed, {result.count('skipped')} skipped in {result.wall_s:.1f} s")
     if not result.ok:
         raise typer.Exit(1)
+    return result
 
 
 @app.command()

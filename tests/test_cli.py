@@ -75,3 +75,24 @@ def test_driver_killed_mid_sweep_resumes_without_recomputing(tmp_path):
     runs = tracker.client.search_runs([tracker.experiment_id])
     assert all(r.info.status == "FINISHED" for r in runs)
     assert any(r.data.tags.get("opal.killed_attempts") == "1" for r in runs)
+
+
+TINY_SETS = ["dataset.steps=3000", "rl.updates=50", "rl.batch_size=32", "rl.log_every=25",
+             "evaluation.episodes=2", "evaluation.max_steps=20"]
+
+
+@pytest.mark.slow
+def test_audit_prints_degradation_and_verdict(tmp_path):
+    args = ["audit", "maze2d-umaze", "--seeds", "0", "--store", str(tmp_path / "s"), "--executor", "serial",
+            "--no-tracking"]
+    for s in TINY_SETS:
+        args += ["--set", s]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "| task (algorithm) | GT | Avg | Zero | Random | Degradation % | verdict |" in result.output
+    assert "| maze2d-umaze (awr) |" in result.output
+
+
+def test_audit_of_a_file_needs_a_task(tmp_path):
+    result = runner.invoke(app, ["audit", str(tmp_path / "data.parquet")])
+    assert result.exit_code == 2 and "--task" in result.output

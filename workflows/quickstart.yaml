@@ -12,13 +12,13 @@ dataset:
   steps: 100000
 queries:
   snippet_length: 50
-  pool_snippets: 1000
-  pool_pairs: 5000
-  heldout_pairs: 300
+  pool_snippets: 500     # paper scale: 2000 snippets, 10000 pairs (table2.yaml)
+  pool_pairs: 3000
+  heldout_pairs: 150
 reward:
-  rounds: 10
-  correlation_sample: 10000
+  rounds: 10             # 5 initial pairs + 10 active queries, as in the paper's maze runs
+  correlation_sample: 5000
 rl:
-  updates: 10000
+  updates: 10000         # paper scale: 400k (table2.yaml)
 evaluation:
   episodes: 20

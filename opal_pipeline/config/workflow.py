@@ -142,12 +142,19 @@ def _resolve_supervisor(spec: str, task: str, workflow: Path, where: Where) -> s
 
 def load_sweep(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) -> SweepConfig:
     """Read, override, validate and resolve a workflow; ConfigError before any work starts."""
+    data, lines = load_yaml_with_lines(Path(path))
+    return sweep_from_mapping(data, Path(path), overrides, lines)
+
+
+def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | tuple[str, ...] = (),
+                       lines: dict[tuple[str, ...], int] | None = None) -> SweepConfig:
+    """Validate a workflow given as a mapping; `path` names it in errors and anchors relative paths."""
     from opal_pipeline.data.tasks import TASKS
     from opal_pipeline.preference.methods import QUERY_METHODS, REWARD_BASELINES
     from opal_pipeline.rl.registry import ALGORITHMS, make_config
 
-    path = Path(path)
-    data, lines = load_yaml_with_lines(path)
+    data = copy.deepcopy(data)
+    lines = dict(lines or {})
     for text in overrides:
         parts, value = parse_override(text)
         apply_override(data, parts, value)

@@ -76,3 +76,36 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join(lines)
+
+
+def degradation(gt: float, avg: float, zero: float, random: float) -> float:
+    """The paper's Table 1 degradation %: max(GT - max(avg, zero, random), 0) / |GT| x 100.
+    Missing variants (NaN) are left out of the max."""
+    others = [v for v in (avg, zero, random) if math.isfinite(v)]
+    if not math.isfinite(gt) or not others or gt == 0:
+        return float("nan")
+    return max(gt - max(others), 0.0) / abs(gt) * 100.0
+
+
+def degradation_rows(cells: list[CellScore], random_returns: dict[str, float],
+                     threshold: float = 25.0) -> list[list[str]]:
+    """Table 1 rows: task (algorithm), GT, Avg, Zero, Random (raw returns, mean over seeds),
+    degradation %, and whether the task is suited to reward learning (degradation > threshold)."""
+    rows = []
+    for task, algorithm in dict.fromkeys((c.task, c.algorithm) for c in cells if c.round is None):
+        means = {}
+        for variant in ("gt", "avg", "zero"):
+            vals = [c.raw_return for c in cells
+                    if (c.task, c.algorithm, c.method, c.round) == (task, algorithm, variant, None)]
+            means[variant] = _mean_std(vals)[0] if vals else float("nan")
+        rnd = random_returns.get(task, float("nan"))
+        deg = degradation(means["gt"], means["avg"], means["zero"], rnd)
+        verdict = "—" if not math.isfinite(deg) else ("suited to reward learning" if deg > threshold
+                                                      else "a trivial reward does about as well")
+        fmt = lambda v: "—" if not math.isfinite(v) else f"{v:.1f}"  # noqa: E731
+        rows.append([f"{task} ({algorithm})", fmt(means["gt"]), fmt(means["avg"]), fmt(means["zero"]), fmt(rnd),
+                     fmt(deg), verdict])
+    return rows
+
+
+DEGRADATION_HEADER = ["task (algorithm)", "GT", "Avg", "Zero", "Random", "Degradation %", "verdict"]

@@ -31,7 +31,9 @@ class Node:
 
     @property
     def seed(self) -> int:
-        return derive_seed(self.stage, self.params)
+        """Derived from (stage, experiment seed) only, so cells that differ in method or
+        reward variant start from the same initialisation: comparisons are paired."""
+        return derive_seed(self.stage, self.params.get("seed"))
 
 
 @dataclass

@@ -14,7 +14,14 @@ from typing import Callable
 
 from opal_pipeline.config.validate import as_dict
 from opal_pipeline.config.workflow import SweepConfig
-from opal_pipeline.evaluation.summary import CellScore, markdown_table, normalize_cells, score_table
+from opal_pipeline.evaluation.summary import (
+    DEGRADATION_HEADER,
+    CellScore,
+    degradation_rows,
+    markdown_table,
+    normalize_cells,
+    score_table,
+)
 from opal_pipeline.orchestration.dag import Cell, Dag, build_dag
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.orchestration.executors import Executor, make_executor
@@ -32,6 +39,8 @@ class SweepResult:
     outcomes: dict[str, NodeOutcome] = field(default_factory=dict)
     scores: list[CellScore] = field(default_factory=list)
     table: str = ""
+    degradation_table: str = ""  # Table 1 layout, when the sweep has the avg or zero baseline
+    random_returns: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
 
     def count(self, status: str) -> int:
@@ -71,7 +80,8 @@ def _cell_scores(dag: Dag, outcomes: dict[str, NodeOutcome]) -> tuple[list[CellS
 
 
 def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = None, executor: str = "ray",
-              address: str | None = None, printer: Printer = print) -> SweepResult:
+              address: str | None = None, printer: Printer = print,
+              degradation_threshold: float = 25.0) -> SweepResult:
     """Run every cell of `sweep`; returns outcomes per node and the normalized score table."""
     start = time.perf_counter()
     tracker = tracker or NullTracker()
@@ -160,11 +170,17 @@ def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = Non
     table = markdown_table(["task (algorithm)", *columns], score_table(result.scores, columns))
     raw = markdown_table(["task (algorithm)", *columns], score_table(result.scores, columns, "raw_return"))
     result.table = table
+    result.random_returns = random_returns
+    files = {"table2_normalized.md": table + "\n", "returns_raw.md": raw + "\n",
+             "resolved_config.json": canonical_json(sweep.resolved())}
+    if "gt" in sweep.baselines and {"avg", "zero"} & set(sweep.baselines):
+        result.degradation_table = markdown_table(DEGRADATION_HEADER, degradation_rows(result.scores, random_returns,
+                                                                                   degradation_threshold))
+        files["table1_degradation.md"] = result.degradation_table + "\n"
     result.wall_s = time.perf_counter() - start
     summary = {f"random_policy/{task}/return": v for task, v in random_returns.items()}
     summary.update({"sweep/computed": result.count("computed"), "sweep/cached": result.count("cached"),
                     "sweep/failed": result.count("failed"), "sweep/skipped": result.count("skipped")})
-    tracker.log_sweep_summary(summary, {"table2_normalized.md": table + "\n", "returns_raw.md": raw + "\n",
-                                        "resolved_config.json": canonical_json(sweep.resolved())})
+    tracker.log_sweep_summary(summary, files)
     tracker.finish_sweep("FINISHED" if result.ok else "FAILED")
     return result

@@ -6,7 +6,8 @@ critic chooses. Per update, on (s, a, r, s', d), in the authors' order:
 
     VAE:     min  E[ ||a - D(s, z)||^2 ] + kl_weight KL(q(z|s, a) || N(0, I))
     critic:  min_Q sum_e E[ (Q_e(s, a) - y)^2 ],
-             y = r + gamma (1 - d) max_j [ lambda min_e Q'_e(s', a_j) + (1 - lambda) max_e Q'_e(s', a_j) ]
+             y = r + gamma (1 - d) max_j [ lambda min_e Q'_e(s', a_j)
+                                           + (1 - lambda) max_e Q'_e(s', a_j) ]
              a_j = xi'(s', G(s')_j), j = 1..n   (soft clipped double Q over n proposals)
     actor:   max_xi E[ Q_1(s, xi(s, G(s))) ]
 
@@ -119,8 +120,10 @@ class BCQ:
         self.critic = QEnsemble(2, obs_dim, act_dim, config.critic_hidden, gen)
         self.critic_target = frozen_copy(self.critic)
         self.vae_optimizer = torch.optim.Adam(self.vae.parameters(), lr=config.vae_lr, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=True)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=config.critic_lr, fused=True)
+        self.actor_optimizer = torch.optim.Adam(
+            self.actor.parameters(), lr=config.actor_lr, fused=True)
         self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
         self.num_updates = 0
         self._state = AlgorithmState(
@@ -203,7 +206,7 @@ class BCQ:
         return dict(zip(keys, stats))
 
     def act(self, observations: np.ndarray) -> np.ndarray:
-        """argmax_j Q_1(s, xi(s, G(s)_j)) over n_act_samples proposals: (B, A) float32 in [-1, 1]."""
+        """argmax_j Q_1(s, xi(s, G(s)_j)) over n_act_samples proposals; (B, A) float32."""
         obs = observations_tensor(observations, self.obs_dim, "BCQ")
         n = self.config.n_act_samples
         with torch.inference_mode():

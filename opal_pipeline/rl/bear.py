@@ -6,7 +6,8 @@ by a Lagrange multiplier. Per update, on (s, a, r, s', d), in the authors' order
 
     VAE:     min  E[ ||a - D(s, z)||^2 ] + kl_weight KL(q(z|s, a) || N(0, I))
     critic:  min_Q sum_e E[ (Q_e(s, a) - y)^2 ],
-             y = r + gamma (1 - d) max_j [ lambda min_e Q'_e(s', a_j) + (1 - lambda) max_e Q'_e(s', a_j) ]
+             y = r + gamma (1 - d) max_j [ lambda min_e Q'_e(s', a_j)
+                                           + (1 - lambda) max_e Q'_e(s', a_j) ]
              a_j ~ pi'(.|s'), j = 1..n_target_samples
     actor:   min_pi E[ -min_e Qbar_e(s) + std_weight std_e Qbar_e(s) + alpha MMD(s) ]
              Qbar_e(s) = mean over m samples a ~ pi(.|s) of Q_e(s, a); MMD between m pre-tanh
@@ -72,7 +73,7 @@ class BEARConfig:
     init_log_alpha: float = 0.0
     """Initial log of the Lagrange multiplier alpha."""
     std_weight: float = 0.0
-    """Weight of the ensemble std of Qbar in the actor loss (BEAR's lambda sqrt((1-delta)/delta); 0 = off)."""
+    """Weight of the ensemble std of Qbar in the actor loss (lambda sqrt((1-delta)/delta))."""
     warmup_steps: int = 40_000
     """Updates during which the actor only matches support (its loss is alpha MMD)."""
     actor_lr: float = 1e-4
@@ -108,14 +109,18 @@ class BEARConfig:
             kl_weight=self.kl_weight,
         )
         if self.mmd_kernel not in MMD_KERNELS:
-            raise ValueError(f"BEARConfig: 'mmd_kernel' must be one of {MMD_KERNELS} (got {self.mmd_kernel!r})")
+            raise ValueError(
+                f"BEARConfig: 'mmd_kernel' must be one of {MMD_KERNELS} (got {self.mmd_kernel!r})"
+            )
         if self.std_weight < 0 or self.warmup_steps < 0:
             raise ValueError(
                 f"BEARConfig: 'std_weight' and 'warmup_steps' must be >= 0 "
                 f"(got {self.std_weight}, {self.warmup_steps})"
             )
         if self.latent_dim is not None and not self.latent_dim > 0:
-            raise ValueError(f"BEARConfig: 'latent_dim' must be > 0 or null (got {self.latent_dim})")
+            raise ValueError(
+                f"BEARConfig: 'latent_dim' must be > 0 or null (got {self.latent_dim})"
+            )
         hidden_sizes_ok("BEARConfig", actor_hidden=self.actor_hidden,
                         critic_hidden=self.critic_hidden, vae_hidden=self.vae_hidden)
 
@@ -153,7 +158,8 @@ class BEAR:
         self.critic_target = frozen_copy(self.critic)
         self.log_alpha = Scalar(config.init_log_alpha)
         self.vae_optimizer = torch.optim.Adam(self.vae.parameters(), lr=config.vae_lr, fused=True)
-        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=True)
+        self.critic_optimizer = torch.optim.Adam(
+            self.critic.parameters(), lr=config.critic_lr, fused=True)
         self.actor_optimizer = torch.optim.Adam(
             [
                 {"params": list(self.actor.parameters()), "lr": config.actor_lr},

@@ -6,14 +6,15 @@ policy evaluation start 0). Per update, on a minibatch (s, a, r, s', d):
 
     actor:   min_pi  E[ alpha log pi(a~|s) - min_e Q_e(s, a~) ],  a~ ~ pi(.|s)  (reparameterised)
     alpha:   min     E[ -log alpha (log pi(a~|s) + target_entropy) ]
-    critic:  min_Q   sum_e E[ (Q_e(s, a) - y)^2 ] + w * (temp * E[logsumexp_j (Q_e(s, a_j) - log rho_j) / temp]
-                                                         - E[Q_e(s, a)])
+    critic:  min_Q   sum_e E[ (Q_e(s, a) - y)^2 ]
+                     + w ( temp E[ logsumexp_j (Q_e(s, a_j) - log rho_j) / temp ] - E[Q_e(s, a)] )
              y = r + gamma (1 - d) min_e Q'_e(s', a'),  a' ~ pi(.|s')   (no entropy in y by default)
 
-The a_j of min-Q version 3 are n uniform actions (density 0.5^A), n policy actions at s and n
-policy actions at s', each importance-corrected by its (detached) log-density; version 2 uses
-the plain logsumexp over those plus the data action. With ``with_lagrange`` the weight w is
-multiplied by alpha' >= 0, tuned so that the gap stays at ``lagrange_threshold``.
+The a_j of min-Q version 3 are n uniform actions (density 0.5^A), n policy actions drawn at s
+and n drawn at s' (all evaluated at s, as in the CQL code), each importance-corrected by its
+(detached) log-density; version 2 uses the plain logsumexp over those plus the data action.
+With ``with_lagrange`` the weight w is multiplied by alpha' >= 0, tuned so that the gap stays
+at ``lagrange_threshold``.
 
 All four losses read the networks as they were before the step (as rlkit computes them), so
 they are summed and minimised with one backward pass and one fused Adam step whose parameter
@@ -76,7 +77,7 @@ class CQLConfig:
     init_alpha: float = 1.0
     """Initial entropy temperature."""
     backup_entropy: bool = False
-    """Subtract alpha log pi(a'|s') in the TD target (the CQL code's deterministic_backup=True is False here)."""
+    """Subtract alpha log pi(a'|s') in y (False: the CQL code's deterministic backup)."""
     policy_eval_start: int = 0
     """Updates during which the actor does behaviour cloning (alpha log pi - log pi(a_data|s))."""
     actor_hidden: tuple[int, ...] = (256, 256)
@@ -96,15 +97,20 @@ class CQLConfig:
         if self.min_q_weight < 0:
             raise ValueError(f"CQLConfig: 'min_q_weight' must be >= 0 (got {self.min_q_weight})")
         if self.min_q_version not in (2, 3):
-            raise ValueError(f"CQLConfig: 'min_q_version' must be 2 or 3 (got {self.min_q_version})")
+            raise ValueError(
+                f"CQLConfig: 'min_q_version' must be 2 or 3 (got {self.min_q_version})"
+            )
         if self.with_lagrange and self.lagrange_threshold < 0:
             raise ValueError(
                 "CQLConfig: 'with_lagrange' needs 'lagrange_threshold' >= 0 "
                 f"(got {self.lagrange_threshold}; the CQL paper uses 5.0 or 10.0)"
             )
         if self.policy_eval_start < 0:
-            raise ValueError(f"CQLConfig: 'policy_eval_start' must be >= 0 (got {self.policy_eval_start})")
-        hidden_sizes_ok("CQLConfig", actor_hidden=self.actor_hidden, critic_hidden=self.critic_hidden)
+            raise ValueError(
+                f"CQLConfig: 'policy_eval_start' must be >= 0 (got {self.policy_eval_start})"
+            )
+        hidden_sizes_ok("CQLConfig", actor_hidden=self.actor_hidden,
+                        critic_hidden=self.critic_hidden)
 
 
 class CQL:
@@ -131,7 +137,8 @@ class CQL:
         if config.auto_entropy:
             groups.append({"params": list(self.log_alpha.parameters()), "lr": config.policy_lr})
         if config.with_lagrange:
-            groups.append({"params": list(self.log_alpha_prime.parameters()), "lr": config.critic_lr})
+            groups.append(
+                {"params": list(self.log_alpha_prime.parameters()), "lr": config.critic_lr})
         self.optimizer = torch.optim.Adam(groups, fused=True)
         # Sampling noise of the updates; seeded apart from the initialisation stream.
         self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
@@ -174,7 +181,8 @@ class CQL:
     def td_target(self, batch: Batch, next_n: torch.Tensor, next_mu: torch.Tensor,
                   next_log_std: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
         """(B,) y = r + gamma (1 - d) min_e Q'_e(s', a'), a' ~ pi(.|s')."""
-        next_actions, next_logp, _ = TanhGaussianActor.sample_from(next_mu, next_log_std, self.generator)
+        next_actions, next_logp, _ = TanhGaussianActor.sample_from(
+            next_mu, next_log_std, self.generator)
         next_q = self.critic_target(next_n, next_actions).min(dim=0).values
         if self.config.backup_entropy:
             next_q = next_q - alpha * next_logp
@@ -270,7 +278,8 @@ class CQL:
         """Deterministic actions tanh(mu(s)), (B, A) float32 in [-1, 1], for (B, D) observations."""
         obs = observations_tensor(observations, self.obs_dim, "CQL")
         with torch.inference_mode():
-            return self.actor.deterministic(self.obs_norm(obs)).numpy().astype(np.float32, copy=False)
+            actions = self.actor.deterministic(self.obs_norm(obs))
+        return actions.numpy().astype(np.float32, copy=False)
 
     # ------------------------------------------------------------ state
 

@@ -122,13 +122,17 @@ class IQL:
 
     # ------------------------------------------------------------ losses
 
-    def value_loss(self, obs_n: torch.Tensor, target_q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def value_loss(
+        self, obs_n: torch.Tensor, target_q: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(expectile loss, advantage u = Q'(s, a) - V(s) (B,), detached)."""
         u = target_q - self.value(obs_n).squeeze(-1)
         weight = torch.where(u < 0, 1.0 - self.config.expectile, self.config.expectile)
         return (weight * u.square()).mean(), u.detach()
 
-    def critic_loss(self, obs_n: torch.Tensor, actions: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def critic_loss(
+        self, obs_n: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+    ) -> torch.Tensor:
         """Mean over the critics of E[(Q_e(s, a) - y)^2] for (B,) targets y."""
         return (self.critic(obs_n, actions) - target).square().mean()
 

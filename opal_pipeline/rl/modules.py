@@ -113,7 +113,9 @@ class QEnsemble(nn.Module):
         super().__init__()
         self.net = EnsembleMLP(n_members, obs_dim + act_dim, hidden_sizes, 1, generator)
 
-    def forward(self, obs: torch.Tensor, actions: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
+    def forward(
+        self, obs: torch.Tensor, actions: torch.Tensor, detach_params: bool = False
+    ) -> torch.Tensor:
         return self.net(torch.cat([obs, actions], dim=-1), detach_params).squeeze(-1)
 
 
@@ -211,7 +213,8 @@ class VAE(nn.Module):
         self, obs: torch.Tensor, actions: torch.Tensor, kl_weight: float, generator: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(recon + kl_weight * KL, recon MSE, KL) for (B, D) obs and (B, A) actions."""
-        mean, log_std = self.encoder(torch.cat([obs, actions], dim=-1)).split(self.latent_dim, dim=-1)
+        encoded = self.encoder(torch.cat([obs, actions], dim=-1))
+        mean, log_std = encoded.split(self.latent_dim, dim=-1)
         log_std = log_std.clamp(-4.0, 15.0)
         std = log_std.exp()
         z = mean + std * torch.randn(mean.shape, generator=generator)
@@ -275,7 +278,8 @@ class AlgorithmState:
         self, owner: str, modules: Mapping[str, nn.Module],
         optimizers: Mapping[str, torch.optim.Optimizer], generator: torch.Generator | None,
     ) -> None:
-        self.owner, self.modules, self.optimizers, self.generator = owner, modules, optimizers, generator
+        self.owner, self.modules, self.optimizers = owner, modules, optimizers
+        self.generator = generator
 
     def _module_tensors(self) -> dict[str, torch.Tensor]:
         out: dict[str, torch.Tensor] = {}
@@ -312,7 +316,9 @@ def observations_tensor(observations, obs_dim: int, owner: str) -> torch.Tensor:
     """(B, obs_dim) float32 tensor from array-like observations; ValueError naming `owner`.act."""
     obs = np.asarray(observations, dtype=np.float32)
     if obs.ndim != 2 or obs.shape[1] != obs_dim:
-        raise ValueError(f"{owner}.act: observations have shape {obs.shape}; expected (B, {obs_dim})")
+        raise ValueError(
+            f"{owner}.act: observations have shape {obs.shape}; expected (B, {obs_dim})"
+        )
     return torch.from_numpy(obs)
 
 

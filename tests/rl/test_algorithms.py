@@ -77,25 +77,32 @@ def test_updates_lower_loss_and_approach_the_expert(name, mixed_problem, expert)
 
 @pytest.mark.parametrize("name", NAMES)
 def test_default_config_updates(name):
-    """Defaults at HalfCheetah sizes (17-d obs, 6-d actions): a few finite updates, in-range acts."""
+    """Defaults at HalfCheetah sizes (17-d obs, 6-d actions): finite updates, in-range actions."""
     gen = torch.Generator().manual_seed(0)
+
+    def randn(*shape):
+        return torch.randn(*shape, generator=gen)
+
+    def uniform_actions(n):
+        return torch.rand(n, 6, generator=gen) * 2 - 1
+
     algo = make_algorithm(name, 17, 6, {}, seed=0)
     ends = torch.arange(64) % 16 == 15
     algo.prepare(DatasetTensors(
-        observations=torch.randn(64, 17, generator=gen), actions=torch.rand(64, 6, generator=gen) * 2 - 1,
-        rewards=torch.randn(64, generator=gen), next_observations=torch.randn(64, 17, generator=gen),
-        terminals=torch.zeros(64, dtype=torch.bool), timeouts=ends, episode_ends=ends,
-        next_is_following=torch.zeros(64, dtype=torch.bool),
+        observations=randn(64, 17), actions=uniform_actions(64), rewards=randn(64),
+        next_observations=randn(64, 17), terminals=torch.zeros(64, dtype=torch.bool),
+        timeouts=ends, episode_ends=ends, next_is_following=torch.zeros(64, dtype=torch.bool),
     ))
     for _ in range(2):
         batch = Batch(
-            observations=torch.randn(16, 17, generator=gen), actions=torch.rand(16, 6, generator=gen) * 2 - 1,
-            rewards=torch.randn(16, generator=gen), next_observations=torch.randn(16, 17, generator=gen),
+            observations=randn(16, 17), actions=uniform_actions(16), rewards=randn(16),
+            next_observations=randn(16, 17),
             terminals=(torch.rand(16, generator=gen) < 0.5).float(),
-            extras={"returns": torch.randn(16, generator=gen), "advantages": torch.randn(16, generator=gen)},
+            extras={"returns": randn(16), "advantages": randn(16)},
         )
         metrics = algo.update(batch)
-    assert "loss" in metrics and all(isinstance(v, float) and np.isfinite(v) for v in metrics.values())
+    assert "loss" in metrics
+    assert all(isinstance(v, float) and np.isfinite(v) for v in metrics.values())
     actions = algo.act(np.random.default_rng(0).standard_normal((8, 17)).astype(np.float32))
     assert actions.shape == (8, 6) and np.all(np.abs(actions) <= 1.0)
 

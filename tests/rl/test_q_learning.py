@@ -154,7 +154,8 @@ def test_cql_lagrange_variant_tunes_alpha_prime():
 
 def test_cql_min_q_version_2_and_behaviour_cloning_start():
     gen = torch.Generator().manual_seed(0)
-    algo = make_algorithm("cql", 3, 2, {**SMALL, "min_q_version": 2, "policy_eval_start": 2}, seed=0)
+    config = {**SMALL, "min_q_version": 2, "policy_eval_start": 2}
+    algo = make_algorithm("cql", 3, 2, config, seed=0)
     for _ in range(3):
         metrics = algo.update(random_batch(gen))
     assert np.isfinite(metrics["loss"])
