@@ -64,6 +64,11 @@ class RayExecutor:
 
     def __init__(self, store_root: str, address: str | None = None, num_cpus: int | None = None,
                  max_retries: int = 3):
+        if not address:
+            # The embedded cluster is this machine's alone: in Ray's local-only mode every Ray
+            # server binds the loopback interface, not all interfaces. Ray reads this flag
+            # when it is imported, so it is set first.
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         import ray
 
         self.ray = ray
