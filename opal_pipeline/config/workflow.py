@@ -118,6 +118,19 @@ def _sections(raw: dict[str, Any], where: Where) -> dict[str, Any]:
     return sections
 
 
+def _check_dataset_file(path: str, where: Where) -> None:
+    """Read and validate a user's dataset now, so a bad file fails before any work starts."""
+    from opal_pipeline.cli_datasets import load_any
+    from opal_pipeline.data.schema import DatasetError
+
+    if not Path(path).exists():
+        raise ConfigError(f"{where.describe()}: no such file or folder '{path}'")
+    try:
+        load_any(Path(path))
+    except DatasetError as err:
+        raise ConfigError(f"{where.describe()}: {err}") from None
+
+
 def _resolve_supervisor(spec: str, task: str, workflow: Path, where: Where) -> str:
     """Check `spec` now (before any work) and return it as 'ABSOLUTE_FILE.py:function', so
     that every worker imports the same file whatever its working folder."""
@@ -213,9 +226,8 @@ def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | 
         if TASKS[task].needs_data and not resolved.dataset.path:
             raise ConfigError(f"{where.child('tasks').describe()}: task '{task}' cannot be generated here "
                               f"(needs data): set overrides.{task}.dataset.path to its Minari/D4RL file")
-        if resolved.dataset.path and not Path(resolved.dataset.path).exists():
-            raise ConfigError(f"{where.child('dataset').child('path').describe()}: no such file or folder "
-                              f"'{resolved.dataset.path}'")
+        if resolved.dataset.path:
+            _check_dataset_file(resolved.dataset.path, where.child("dataset").child("path"))
         settings[task] = resolved
 
     return SweepConfig(

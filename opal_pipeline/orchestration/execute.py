@@ -38,6 +38,11 @@ class NodeOutcome:
     error: str = ""
 
 
+def is_out_of_memory(err: BaseException) -> bool:
+    """numpy's MemoryError, or torch's allocator failure (a RuntimeError)."""
+    return isinstance(err, MemoryError) or (isinstance(err, RuntimeError) and "can't allocate memory" in str(err))
+
+
 def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict], Labeler] | None = None,
                  progress: Callable[[str], None] | None = None) -> NodeOutcome:
     """Compute `node` unless its artifact is already published and intact."""
@@ -67,7 +72,11 @@ def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict]
             manifest["wall_s"] = time.perf_counter() - start
     except Exception as err:  # reported per node; dependents are skipped by the runner
         detail = traceback.format_exc(limit=6)
+        headline = f"{type(err).__name__}: {err}"
+        if is_out_of_memory(err):
+            headline = (f"out of memory in stage '{node.stage}' of {node.label}: {err} "
+                        f"(lower this cell's sizes, e.g. batch or network widths, or give it more memory)")
         return NodeOutcome(node.key, node.stage, "failed", time.perf_counter() - start,
-                           error=f"{type(err).__name__}: {err}\n{detail}")
+                           error=f"{headline}\n{detail}")
     return NodeOutcome(node.key, node.stage, "computed", manifest["wall_s"], output,
                        str(store.artifact_dir(node.stage, node.key)))

@@ -104,6 +104,10 @@ class RayExecutor:
         node = self.running.pop(ref)
         try:
             return self.ray.get(ref)
+        except self.ray.exceptions.OutOfMemoryError as err:  # Ray's memory monitor killed the worker
+            return NodeOutcome(node.key, node.stage, "failed",
+                               error=f"out of memory in stage '{node.stage}' of {node.label}: Ray's memory monitor "
+                                     f"killed its worker ({str(err).splitlines()[0]})")
         except Exception as err:  # the worker died more often than max_retries, or similar
             return NodeOutcome(node.key, node.stage, "failed", error=f"{type(err).__name__}: {err}")
 

@@ -36,3 +36,21 @@ def test_parent_child_runs_and_idempotent_metrics(tiny_workflow, store):
     again = client.get_run(learned.info.run_id)
     assert len(client.get_metric_history(learned.info.run_id, "reward/heldout_accuracy")) == 3  # no duplicates
     assert again.data.tags["opal.stage.reward.status"] == "cached"
+
+
+def test_parallel_seeds_log_every_point_once(tiny_workflow, store):
+    """Three seeds computed in parallel on Ray; only the driver writes to MLflow (one writer),
+    so every series has exactly its points: none lost, none duplicated, no 'database is locked'."""
+    uri = default_tracking_uri(store)
+    sweep = load_sweep(tiny_workflow, ["seeds=[0, 1, 2]"])
+    result = run_sweep(sweep, str(store), MlflowTracker(uri, "tiny"), executor="ray", printer=lambda *a: None)
+    assert result.ok
+    tracker = MlflowTracker(uri, "tiny")
+    children = [r for r in tracker.client.search_runs([tracker.experiment_id]) if "mlflow.parentRunId" in r.data.tags]
+    assert len(children) == 12
+    for run in children:
+        history = tracker.client.get_metric_history(run.info.run_id, "train/loss")
+        assert [m.step for m in history] == [25, 50], run.info.run_name  # updates 50, log_every 25
+        if run.data.params["method"] in ("random", "ensemble-disagreement"):
+            rounds = tracker.client.get_metric_history(run.info.run_id, "reward/heldout_accuracy")
+            assert [m.step for m in rounds] == [0, 1, 2]
