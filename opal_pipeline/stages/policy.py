@@ -47,6 +47,17 @@ def standardize(rewards: np.ndarray) -> np.ndarray:
     return ((rewards - rewards.mean()) / std).astype(np.float32)
 
 
+def algorithm_params(p: dict[str, Any]) -> dict[str, Any]:
+    """The algorithm's settings; a learning-rate schedule spans the run's updates unless set."""
+    from opal_pipeline.rl.registry import ALGORITHMS
+
+    params = dict(p["algorithm_params"])
+    config_class, _ = ALGORITHMS[p["algorithm"]]
+    if "schedule_steps" in config_class.__dataclass_fields__ and "schedule_steps" not in params:
+        params["schedule_steps"] = p["updates"]
+    return params
+
+
 def load_policy(folder: Path) -> Any:
     """The trained algorithm of a policy artifact, ready to `act`."""
     spec = json.loads((folder / POLICY_SPEC_FILE).read_text())
@@ -64,13 +75,13 @@ def run(ctx: StageContext) -> StageOutput:
         raise ValueError(f"rewards have {len(rewards)} rows; the dataset has {len(data)}")
     if p["normalize_reward"]:
         rewards = standardize(rewards)
-    algo = make_algorithm(p["algorithm"], data.obs_dim, data.act_dim, p["algorithm_params"], ctx.seed)
+    algo = make_algorithm(p["algorithm"], data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
     history = train(algo, data, rewards, n_updates=p["updates"], batch_size=p["batch_size"], seed=ctx.seed + 1,
                     log_every=p["log_every"])
     save_file({k: v.contiguous() for k, v in algo.state_dict().items()}, ctx.out / POLICY_FILE)
     (ctx.out / POLICY_SPEC_FILE).write_text(json.dumps({
         "algorithm": p["algorithm"], "obs_dim": data.obs_dim, "act_dim": data.act_dim,
-        "params": p["algorithm_params"], "seed": ctx.seed}, sort_keys=True))
+        "params": algorithm_params(p), "seed": ctx.seed}, sort_keys=True))
     series: dict[str, list[tuple[int, float]]] = {}
     for row in history:
         for name, value in row.items():
