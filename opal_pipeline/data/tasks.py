@@ -213,11 +213,13 @@ def _needs_data(name: str) -> Callable[[int, int, float], TransitionDataset]:
 
 def _make_kitchen_env(seed: int | None) -> gymnasium.Env:
     """FrankaKitchen-v1 (gymnasium-robotics) with its dict observation flattened in sorted-key
-    order (as load_minari does).  With mujoco 4.0.1 its constructor fails: see KITCHEN_ENV_ISSUE."""
+    order (as load_minari does).  With mujoco 4.0.1 its constructor fails (KITCHEN_ENV_ISSUE)
+    unless gymnasium-robotics' joint helpers are patched to compare plain ints, done here."""
     from opal_pipeline.data.ingest import FlattenDictObservation
-    from opal_pipeline.data.robotics import quiet_import_gymnasium_robotics
+    from opal_pipeline.data.robotics import patch_joint_type_comparisons, quiet_import_gymnasium_robotics
 
     gymnasium_robotics = quiet_import_gymnasium_robotics()
+    patch_joint_type_comparisons()
 
     gymnasium.register_envs(gymnasium_robotics)
     try:

@@ -97,24 +97,15 @@ def test_needs_data_tasks_raise_a_clear_error():
         TASKS["flow-merge-random"].make_env(0)
 
 
-def _kitchen_constructs() -> bool:
-    try:
-        TASKS["kitchen-complete"].make_env(None).close()
-        return True
-    except RuntimeError:
-        return False
-
-
 @pytest.mark.mujoco
-@pytest.mark.skipif(not _kitchen_constructs(), reason=(
-    "FrankaKitchen-v1 does not construct with mujoco 4.0.1: gymnasium-robotics 1.4.2's get_joint_qpos "
-    "asserts `jnt_type in (mjJNT_HINGE, mjJNT_SLIDE)`, which is False for a numpy.int32 hinge type "
-    "because the pybind11 enum no longer compares equal to numpy ints from its side"))
 def test_kitchen_eval_env_resets_and_steps():
+    """FrankaKitchen-v1 builds and steps with mujoco 4.0.1 thanks to robotics.patch_joint_type_comparisons
+    (gymnasium-robotics 1.4.2 compares joint-type enums to numpy ints, which mujoco >= 3.12 breaks)."""
     env = TASKS["kitchen-complete"].make_env(0)
     obs, _ = env.reset(seed=0)
-    assert obs.dtype == np.float32 and obs.ndim == 1
-    env.step(env.action_space.sample())
+    assert obs.dtype == np.float32 and obs.ndim == 1 and obs.shape[0] > 59
+    obs2, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert obs2.shape == obs.shape and np.isfinite(obs2).all() and np.isfinite(reward)
     env.close()
 
 
