@@ -49,9 +49,14 @@ def sweep(
     executor: str = EXECUTOR_OPTION,
     address: Optional[str] = ADDRESS_OPTION,
     no_tracking: bool = NO_TRACKING_OPTION,
+    until: Optional[str] = typer.Option(None, help="stop after this stage, e.g. reward (no policies)"),
 ) -> None:
     """Run (or resume) every cell of a workflow; finished stages come from the store."""
-    _run(_load(workflow, set_), store, tracking_uri, executor, address, no_tracking)
+    from opal_pipeline.stages.registry import STAGES
+
+    if until is not None and until not in STAGES:
+        _fail(f"--until: got '{until}'; expected one of {', '.join(STAGES)}")
+    _run(_load(workflow, set_), store, tracking_uri, executor, address, no_tracking, until=until)
 
 
 @app.command()
@@ -97,7 +102,7 @@ def audit(
 
 
 def _run(config, store: Path, tracking_uri: Optional[str], executor: str, address: Optional[str],
-         no_tracking: bool, threshold: float = 25.0):
+         no_tracking: bool, threshold: float = 25.0, until: Optional[str] = None):
     from opal_pipeline.orchestration.sweep_runner import run_sweep
     from opal_pipeline.tracking.base import NullTracker
 
@@ -114,7 +119,7 @@ def _run(config, store: Path, tracking_uri: Optional[str], executor: str, addres
     typer.echo(f"sweep '{config.name}': {len(config.experiments())} cells; store {store.resolve()}")
     try:
         result = run_sweep(config, str(store), tracker, executor=executor, address=address,
-                           degradation_threshold=threshold)
+                           degradation_threshold=threshold, until=until)
     except DatasetError as err:
         _fail(str(err))
     typer.echo("")
@@ -172,9 +177,10 @@ def ui(
 
 
 def _register_subcommands() -> None:
-    from opal_pipeline import cli_datasets
+    from opal_pipeline import cli_datasets, cli_report
 
     cli_datasets.register(app)
+    cli_report.register(app)
 
 
 _register_subcommands()

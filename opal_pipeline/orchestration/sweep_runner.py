@@ -25,7 +25,9 @@ from opal_pipeline.evaluation.summary import (
 from opal_pipeline.orchestration.dag import Cell, Dag, build_dag
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.orchestration.executors import Executor, make_executor
+from opal_pipeline.orchestration.labeler_service import LabelerSettings
 from opal_pipeline.stages.base import StageOutput
+from opal_pipeline.stages.registry import STAGES
 from opal_pipeline.store.artifact_store import ArtifactStore
 from opal_pipeline.store.keys import canonical_json, stage_key
 from opal_pipeline.tracking.base import NullTracker, Tracker
@@ -59,6 +61,12 @@ def sweep_key(sweep: SweepConfig) -> str:
     return stage_key("sweep", 1, sweep.resolved(), {})
 
 
+def labeler_settings(sweep: SweepConfig) -> LabelerSettings:
+    """Who answers the sweep's queries, from its `labeler`, `instruction` and `labeling` keys."""
+    return LabelerSettings(kind=sweep.labeler, port=sweep.labeling.port, instruction=sweep.instruction,
+                           undo_seconds=sweep.labeling.undo_seconds)
+
+
 def cell_params(cell: Cell) -> dict:
     e = cell.experiment
     return {"task": e.task, "method": e.method, "algorithm": e.algorithm, "seed": e.seed,
@@ -81,13 +89,22 @@ def _cell_scores(dag: Dag, outcomes: dict[str, NodeOutcome]) -> tuple[list[CellS
 
 def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = None, executor: str = "ray",
               address: str | None = None, printer: Printer = print,
-              degradation_threshold: float = 25.0) -> SweepResult:
-    """Run every cell of `sweep`; returns outcomes per node and the normalized score table."""
+              degradation_threshold: float = 25.0, until: str | None = None) -> SweepResult:
+    """Run every cell of `sweep`; returns outcomes per node and the normalized score table.
+
+    `until` (a stage name) runs only that stage and the ones before it, e.g. "reward" to
+    learn every reward model without training policies.
+    """
     start = time.perf_counter()
     tracker = tracker or NullTracker()
     store = ArtifactStore(store_root)
     store.clean_tmp(older_than_s=6 * 3600)
     dag = build_dag(sweep)
+    if until is not None:
+        order = list(STAGES)
+        if until not in order:
+            raise ValueError(f"unknown stage '{until}'; expected one of {order}")
+        dag.nodes = {k: n for k, n in dag.nodes.items() if order.index(n.stage) <= order.index(until)}
     result = SweepResult(dag)
     cells_of: dict[str, list[Cell]] = {}
     for cell in dag.cells:
@@ -140,7 +157,10 @@ def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = Non
                                        StageOutput.read(found.path), str(found.path)))
                     continue
                 if runner is None:
-                    runner = make_executor(executor, str(store.root), address)
+                    runner = make_executor(executor, str(store.root), address, labeler_settings(sweep))
+                    if sweep.labeler == "human":
+                        printer(f"labeler: human; the page is served on http://127.0.0.1:{sweep.labeling.port or 'PORT'}/ "
+                                f"once a query waits (`opal-pipe label {sweep.source}` prints the address)")
                 runner.submit(node)
             if progressed:
                 continue
@@ -164,7 +184,7 @@ def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = Non
         if metrics:
             tracker.log_cell_metrics(cell.nodes["evaluate"], metrics)
         ok = all(result.outcomes.get(k) is not None and result.outcomes[k].status in ("computed", "cached")
-                 for k in (*cell.nodes.values(), cell.random_eval))
+                 for k in (*cell.nodes.values(), cell.random_eval) if k in dag.nodes)
         tracker.finish_cell(cell.nodes["evaluate"], "FINISHED" if ok else "FAILED")
     columns = [*sweep.methods, *sweep.baselines]
     table = markdown_table(["task (algorithm)", *columns], score_table(result.scores, columns))
