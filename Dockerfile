@@ -7,8 +7,10 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends libosmesa6 libgl1 libglib2.0-0 \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /app
-# torch first, pinned to the CPU wheel, so no dependency pulls a CUDA build.
-RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+# torch first, pinned to the CPU wheel, so no dependency pulls a CUDA build. For GPU nodes
+# build with --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu128 (docs/cluster.md).
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+RUN pip install torch==2.13.0 --index-url ${TORCH_INDEX}
 COPY pyproject.toml README.md ./
 COPY opal_pipeline ./opal_pipeline
 RUN pip install .

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -17,6 +16,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="OPAL: offline preference-based apprenticeship learning as a resumable Ray DAG.")
 
 STORE_OPTION = typer.Option(Path("stores"), "--store", help="artifact store folder (also holds the MLflow DB)")
+STORE_URI_OPTION = typer.Option("stores", "--store", help="artifact store: a folder (also holds the MLflow DB), or a URI "
+                                "every node can reach (s3://, gs://, hdfs://, file://)")
 TRACKING_OPTION = typer.Option(None, "--tracking-uri", help="MLflow tracking URI (default: SQLite in the store)")
 SET_OPTION = typer.Option(None, "--set", help="override a workflow key: --set reward.rounds=5 (repeatable)")
 
@@ -43,7 +44,7 @@ NO_TRACKING_OPTION = typer.Option(False, "--no-tracking", help="do not log to ML
 @app.command()
 def sweep(
     workflow: Path = typer.Argument(..., help="workflow YAML, e.g. workflows/quickstart.yaml"),
-    store: Path = STORE_OPTION,
+    store: str = STORE_URI_OPTION,
     tracking_uri: Optional[str] = TRACKING_OPTION,
     set_: Optional[List[str]] = SET_OPTION,
     executor: str = EXECUTOR_OPTION,
@@ -66,7 +67,7 @@ def audit(
     algorithms: str = typer.Option("awr", help="comma-separated offline RL algorithms"),
     seeds: str = typer.Option("0,1,2", help="comma-separated seeds"),
     threshold: float = typer.Option(25.0, help="degradation % above which reward learning matters"),
-    store: Path = STORE_OPTION,
+    store: str = STORE_URI_OPTION,
     tracking_uri: Optional[str] = TRACKING_OPTION,
     set_: Optional[List[str]] = SET_OPTION,
     executor: str = EXECUTOR_OPTION,
@@ -101,22 +102,32 @@ def audit(
     _run(config, store, tracking_uri, executor, address, no_tracking, threshold=threshold)
 
 
-def _run(config, store: Path, tracking_uri: Optional[str], executor: str, address: Optional[str],
+def _run(config, store: str | Path, tracking_uri: Optional[str], executor: str, address: Optional[str],
          no_tracking: bool, threshold: float = 25.0, until: Optional[str] = None):
     from opal_pipeline.orchestration.sweep_runner import run_sweep
     from opal_pipeline.tracking.base import NullTracker
 
     if executor not in ("ray", "serial"):
         _fail(f"--executor: got '{executor}'; expected 'ray' or 'serial'")
-    store.mkdir(parents=True, exist_ok=True)
+    from opal_pipeline.store.filesystems import is_uri
+
+    remote_store = is_uri(str(store))
+    if remote_store and not (tracking_uri or no_tracking):
+        _fail(f"--store {store}: a store URI needs --tracking-uri (an MLflow server, e.g. http://HOST:5000) "
+              f"or --no-tracking; the default SQLite database lives in a local store folder")
+    if not remote_store:
+        store = Path(store)
+        store.mkdir(parents=True, exist_ok=True)
     tracker = NullTracker()
     if not no_tracking:
         from opal_pipeline.tracking.mlflow_tracker import MlflowTracker, default_tracking_uri
 
         uri = tracking_uri or default_tracking_uri(store)
-        tracker = MlflowTracker(uri, config.name, artifact_root=store / "mlruns")
+        # A tracking server stores run artifacts itself (`mlflow server --serve-artifacts`).
+        served = uri.startswith(("http://", "https://")) or remote_store
+        tracker = MlflowTracker(uri, config.name, artifact_root=None if served else store / "mlruns")
         typer.echo(f"tracking: {uri} (experiment '{config.name}')")
-    typer.echo(f"sweep '{config.name}': {len(config.experiments())} cells; store {store.resolve()}")
+    typer.echo(f"sweep '{config.name}': {len(config.experiments())} cells; store {store if remote_store else store.resolve()}")
     try:
         result = run_sweep(config, str(store), tracker, executor=executor, address=address,
                            degradation_threshold=threshold, until=until)
@@ -139,7 +150,7 @@ def _run(config, store: Path, tracking_uri: Optional[str], executor: str, addres
 @app.command()
 def status(
     workflow: Path = typer.Argument(..., help="workflow YAML"),
-    store: Path = STORE_OPTION,
+    store: str = STORE_URI_OPTION,
     set_: Optional[List[str]] = SET_OPTION,
 ) -> None:
     """Show which stages of a workflow are done (in the store) and which are missing."""
@@ -173,13 +184,17 @@ def ui(
     command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri, "--host", host,
                "--port", str(port), "--workers", "1",
                "--default-artifact-root", (store / "mlruns").resolve().as_uri()]
-    raise typer.Exit(subprocess.call(command, env=env))
+    # Become the server (exec), so Ctrl-C or a kill reaches it and leaves no orphan behind.
+    os.execve(sys.executable, command, env)
 
 
 def _register_subcommands() -> None:
     from opal_pipeline import cli_datasets, cli_report
 
     cli_datasets.register(app)
+    from opal_pipeline import cli_label
+
+    cli_label.register(app)
     cli_report.register(app)
 
 

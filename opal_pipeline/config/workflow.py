@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from opal_pipeline.config.schema import SECTION_NAMES, Experiment, StageSettings
-from opal_pipeline.config.validate import Where, as_dict, build, coerce, unknown_key_error
+from opal_pipeline.config.validate import Where, as_dict, build, coerce, doc_field, unknown_key_error
 from opal_pipeline.config.yaml_source import (
     ConfigError,
     apply_override,
@@ -32,10 +32,26 @@ TOP_LEVEL_DOCS = {
     "seeds": "experiment seeds",
     "labeler": "who answers queries: oracle or human",
     "instruction": "what the labeler is asked to prefer (shown to a person)",
+    "labeling": "the human labeler's page: {port: 8765 (0 = any free port), undo_seconds: 2.0}",
     "overrides": "per-task section overrides: {TASK: {reward: {...}, ...}}",
     **{s: f"the {s} section" for s in SECTION_NAMES},
 }
 LABELERS = ("oracle", "human")
+
+
+@dataclass(frozen=True)
+class LabelingConfig:
+    """The human labeler's page (labeler: human); not part of any stage key."""
+
+    port: int = doc_field(8765, "the page's port on 127.0.0.1 (0 = any free port; `opal-pipe label` prints it)")
+    undo_seconds: float = doc_field(2.0, "how long an answer may still be undone before the learner takes it")
+
+    def check(self, where: Where) -> None:
+        if not 0 <= self.port <= 65535:
+            raise ConfigError(f"{where.child('port').describe()}: got {self.port}; expected 0..65535")
+        if self.undo_seconds < 0:
+            raise ConfigError(f"{where.child('undo_seconds').describe()}: got {self.undo_seconds}; "
+                              f"expected >= 0")
 
 
 @dataclass(frozen=True)
@@ -53,6 +69,7 @@ class SweepConfig:
     labeler: str
     instruction: str
     settings: dict[str, StageSettings]  # task -> resolved sections
+    labeling: LabelingConfig = LabelingConfig()
 
     def experiments(self) -> list[Experiment]:
         """One Experiment per (task, method or baseline, algorithm, seed), plus one per extra
@@ -242,4 +259,6 @@ def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | 
         labeler=labeler,
         instruction=coerce(data.get("instruction", ""), str, where.child("instruction")),
         settings=settings,
+        labeling=coerce(data.get("labeling") or {}, LabelingConfig, where.child("labeling"),
+                        TOP_LEVEL_DOCS["labeling"]),
     )

@@ -16,7 +16,8 @@ import torch
 from opal_pipeline.orchestration.dag import Node
 from opal_pipeline.orchestration.faults import maybe_crash
 from opal_pipeline.preference.labelers import Labeler
-from opal_pipeline.stages.base import StageContext, StageOutput
+from opal_pipeline.rl.device import pick_device
+from opal_pipeline.stages.base import METRICS_FILE, StageContext, StageOutput
 from opal_pipeline.stages.registry import STAGES
 from opal_pipeline.store.artifact_store import ArtifactStore
 
@@ -47,10 +48,10 @@ def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict]
                  progress: Callable[[str], None] | None = None) -> NodeOutcome:
     """Compute `node` unless its artifact is already published and intact."""
     store = ArtifactStore(store_root)
-    found = store.open(node.stage, node.key)
+    found = store.open(node.stage, node.key, files=[METRICS_FILE])
     if found is not None:
         return NodeOutcome(node.key, node.stage, "cached", found.manifest.get("wall_s", 0.0),
-                           StageOutput.read(found.path), str(found.path))
+                           StageOutput.read(found.path), found.location)
     inputs = {}
     for role, key in node.inputs.items():
         artifact = store.open(ROLE_STAGE[role], key)
@@ -61,10 +62,14 @@ def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict]
     torch.set_num_threads(node.threads)
     start = time.perf_counter()
     manifest = {"params": node.params, "inputs": node.inputs, "version": stage.version, "label": node.label}
+    device = pick_device(stage.gpu)
+    if device != "cpu":  # not part of the key; CPU manifests stay as they were
+        manifest["device"] = device
     try:
         with store.publishing(node.stage, node.key, manifest) as out:
             ctx = StageContext(params=node.params, inputs=inputs, out=out, seed=node.seed, threads=node.threads,
-                               labeler_for=labeler_for, progress=progress or (lambda message: None))
+                               labeler_for=labeler_for, progress=progress or (lambda message: None),
+                               device=device)
             maybe_crash(node.stage, "start")
             output = stage.run(ctx)
             output.write(out)
@@ -79,4 +84,4 @@ def execute_node(store_root: str, node: Node, labeler_for: Callable[[Path, dict]
         return NodeOutcome(node.key, node.stage, "failed", time.perf_counter() - start,
                            error=f"{headline}\n{detail}")
     return NodeOutcome(node.key, node.stage, "computed", manifest["wall_s"], output,
-                       str(store.artifact_dir(node.stage, node.key)))
+                       store.location_of(node.stage, node.key))

@@ -12,7 +12,14 @@ from typing import Iterator, Protocol
 
 from opal_pipeline.orchestration.dag import Node
 from opal_pipeline.orchestration.execute import NodeOutcome, execute_node
-from opal_pipeline.orchestration.labeler_service import LabelerService, proxy_factory
+from opal_pipeline.stages.registry import STAGES
+from opal_pipeline.orchestration.labeler_service import (
+    LabelerService,
+    LabelerSettings,
+    local_store_root,
+    make_labeler_service,
+    proxy_factory,
+)
 
 
 class Executor(Protocol):
@@ -29,11 +36,11 @@ class Executor(Protocol):
 class SerialExecutor:
     """Runs each node when its outcome is asked for; same results as Ray, no parallelism."""
 
-    def __init__(self, store_root: str):
+    def __init__(self, store_root: str, labeler: LabelerSettings | None = None):
         self.store_root = store_root
         self.queue: list[Node] = []
-        service = LabelerService()
-        self.labeler_for = proxy_factory(service.label)
+        self.service = make_labeler_service(labeler, store_root)
+        self.labeler_for = proxy_factory(self.service.label)
 
     def submit(self, node: Node) -> None:
         self.queue.append(node)
@@ -46,14 +53,15 @@ class SerialExecutor:
         return execute_node(self.store_root, node, self.labeler_for)
 
     def shutdown(self) -> None:
-        pass
+        if hasattr(self.service, "close"):
+            self.service.close()
 
 
 def _ray_execute(store_root: str, node: Node, labeler) -> NodeOutcome:  # runs in a Ray worker
     import ray
 
-    def call(dataset_path, queries):
-        return ray.get(labeler.label.remote(dataset_path, queries))
+    def call(dataset_path, queries, context):
+        return ray.get(labeler.label.remote(dataset_path, queries, context))
 
     return execute_node(store_root, node, proxy_factory(call))
 
@@ -63,11 +71,13 @@ class RayExecutor:
     are retried by Ray, and a task's own exception comes back as a failed outcome."""
 
     def __init__(self, store_root: str, address: str | None = None, num_cpus: int | None = None,
-                 max_retries: int = 3):
-        if not address:
+                 max_retries: int = 3, labeler: LabelerSettings | None = None):
+        if not address or _on_loopback(address):
             # The embedded cluster is this machine's alone: in Ray's local-only mode every Ray
             # server binds the loopback interface, not all interfaces. Ray reads this flag
-            # when it is imported, so it is set first.
+            # when it is imported, so it is set first. A cluster at 127.0.0.1:PORT is one whose
+            # nodes run in that mode (tests/cluster/ray_node.py): the driver must be in it too,
+            # or it looks for a node at the machine's outward address and never finds one.
             os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         import ray
 
@@ -87,11 +97,22 @@ class RayExecutor:
         self.store_root = store_root
         self.remote = ray.remote(_ray_execute)
         self.max_retries = max_retries
-        self.labeler = ray.remote(LabelerService).options(num_cpus=0).remote()
+        self.human = False
+        self.labeler = self._labeler_actor(labeler or LabelerSettings())
         self.running: dict = {}
+        self.gpus_per_stage = _gpus_per_stage(ray)
+
+    def resources(self, node: Node) -> dict:
+        """What the node's Ray task asks for: its threads as CPUs, its stage's memory estimate,
+        and a GPU (or `OPAL_GPUS_PER_STAGE` of one) for GPU stages when the cluster has any."""
+        stage = STAGES[node.stage]
+        wanted = {"num_cpus": node.threads, "memory": stage.memory_mb * 1024 * 1024}
+        if stage.gpu and self.gpus_per_stage > 0:
+            wanted["num_gpus"] = self.gpus_per_stage
+        return wanted
 
     def submit(self, node: Node) -> None:
-        ref = self.remote.options(num_cpus=node.threads, max_retries=self.max_retries,
+        ref = self.remote.options(**self.resources(node), max_retries=self.max_retries,
                                   retry_exceptions=False).remote(self.store_root, node, self.labeler)
         self.running[ref] = node
 
@@ -111,14 +132,54 @@ class RayExecutor:
         except Exception as err:  # the worker died more often than max_retries, or similar
             return NodeOutcome(node.key, node.stage, "failed", error=f"{type(err).__name__}: {err}")
 
+    def _labeler_actor(self, settings: LabelerSettings):
+        """The oracle, or the human labeler: on this (the driver's) node, since its page is served on
+        127.0.0.1, and with max_concurrency so that several reward stages can wait on it at once."""
+        ray = self.ray
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        if settings.kind != "human":  # on the driver's node, which outlives any worker node
+            here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+            return ray.remote(LabelerService).options(num_cpus=0, scheduling_strategy=here, max_restarts=-1,
+                                                      max_task_retries=-1).remote(self.store_root)
+
+        from opal_pipeline.labeling.service import HumanLabelerService
+
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+        self.human = True
+        return ray.remote(HumanLabelerService).options(num_cpus=0, max_concurrency=64, scheduling_strategy=here) \
+            .remote(local_store_root(self.store_root), port=settings.port, instruction=settings.instruction,
+                    undo_seconds=settings.undo_seconds, artifacts=self.store_root)
+
     def shutdown(self) -> None:
+        if self.human:
+            try:
+                self.ray.get(self.labeler.close.remote(), timeout=30)
+            except Exception:  # the actor is gone already; nothing to release
+                pass
         if self.owns_ray:
             self.ray.shutdown()
 
 
-def make_executor(kind: str, store_root: str, address: str | None = None) -> Executor:
+def _on_loopback(address: str) -> bool:
+    host = address.split("://")[-1].rsplit(":", 1)[0].strip("[]")
+    return host in ("127.0.0.1", "localhost", "::1")
+
+
+def _gpus_per_stage(ray) -> float:
+    """OPAL_GPUS_PER_STAGE if set (0 = never ask), else 1 when the cluster has GPUs, else 0
+    (a request for a GPU the cluster lacks would never be scheduled)."""
+    configured = os.environ.get("OPAL_GPUS_PER_STAGE")
+    if configured is not None:
+        return float(configured)
+    return 1.0 if ray.cluster_resources().get("GPU", 0) > 0 else 0.0
+
+
+def make_executor(kind: str, store_root: str, address: str | None = None,
+                  labeler: LabelerSettings | None = None) -> Executor:
+    """`labeler`: who answers the reward stages' queries (default: the oracle)."""
     if kind == "serial":
-        return SerialExecutor(store_root)
+        return SerialExecutor(store_root, labeler)
     if kind == "ray":
-        return RayExecutor(store_root, address)
+        return RayExecutor(store_root, address, labeler=labeler)
     raise ValueError(f"unknown executor '{kind}'; expected 'ray' or 'serial'")

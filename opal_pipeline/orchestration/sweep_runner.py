@@ -26,7 +26,7 @@ from opal_pipeline.orchestration.dag import Cell, Dag, build_dag
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.orchestration.executors import Executor, make_executor
 from opal_pipeline.orchestration.labeler_service import LabelerSettings
-from opal_pipeline.stages.base import StageOutput
+from opal_pipeline.stages.base import METRICS_FILE, StageOutput
 from opal_pipeline.stages.registry import STAGES
 from opal_pipeline.store.artifact_store import ArtifactStore
 from opal_pipeline.store.keys import canonical_json, stage_key
@@ -151,16 +151,17 @@ def run_sweep(sweep: SweepConfig, store_root: str, tracker: Tracker | None = Non
                     continue
                 submitted.add(key)
                 progressed = True
-                found = store.open(node.stage, key)
+                found = store.open(node.stage, key, files=[METRICS_FILE])  # remote: fetch only what the driver reads
                 if found is not None:
                     record(NodeOutcome(key, node.stage, "cached", found.manifest.get("wall_s", 0.0),
-                                       StageOutput.read(found.path), str(found.path)))
+                                       StageOutput.read(found.path), found.location))
                     continue
                 if runner is None:
-                    runner = make_executor(executor, str(store.root), address, labeler_settings(sweep))
+                    runner = make_executor(executor, store.location, address, labeler_settings(sweep))
                     if sweep.labeler == "human":
-                        printer(f"labeler: human; the page is served on http://127.0.0.1:{sweep.labeling.port or 'PORT'}/ "
-                                f"once a query waits (`opal-pipe label {sweep.source}` prints the address)")
+                        port = sweep.labeling.port or "PORT"
+                        printer(f"labeler: human; the page is served on http://127.0.0.1:{port}/ once a query "
+                                f"waits (`opal-pipe label {sweep.source}` prints the address)")
                 runner.submit(node)
             if progressed:
                 continue

@@ -114,7 +114,8 @@ def collect(sweep: SweepConfig, store_root: Path | str) -> SweepResults:
         artifacts = {stage: open_node(key) for stage, key in cell.nodes.items()}
         result = CellResult(cell, artifacts, open_node(cell.random_eval))
         if result.random_eval is not None:
-            results.random_returns[cell.experiment.task] = StageOutput.read(result.random_eval.path).metrics["eval/return"]
+            random_metrics = StageOutput.read(result.random_eval.path).metrics
+            results.random_returns[cell.experiment.task] = random_metrics["eval/return"]
         if artifacts.get("evaluate") is not None:
             result.raw_return = result.stage_output("evaluate").metrics.get("eval/return", float("nan"))
         results.cells.append(result)

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from matplotlib.ticker import MaxNLocator
 
 from opal_pipeline.reporting.collect import BASELINES, SweepResults
 from opal_pipeline.reporting.items import Item, slug
@@ -50,7 +51,8 @@ def score_curves(results: SweepResults, out: Path) -> list[Item]:
         curves = {m: score_points(results, task, algorithm, m) for m in methods}
         if not any(len(p) >= 2 for p in curves.values()):
             rounds = results.sweep.settings[task].reward.policy_rounds
-            why = ("no cell trains on an earlier round: set reward.policy_rounds, e.g. --set 'reward.policy_rounds=[0,5]'"
+            why = ("no cell trains on an earlier round: set reward.policy_rounds, "
+                   "e.g. --set 'reward.policy_rounds=[0,5]'"
                    if not rounds else "fewer than two rounds of any method are evaluated yet")
             items.append(Item(SECTION, title, note=why))
             continue
@@ -70,6 +72,7 @@ def score_curves(results: SweepResults, out: Path) -> list[Item]:
                 label = "ground-truth reward" if baseline == "gt" else f"{baseline} reward"
                 ax.axhline(mean, color=colour(baseline, methods), ls="--" if baseline == "gt" else ":", lw=1.2,
                            label=label)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("preference rounds (queries after the initial pairs)")
         ax.set_ylabel("normalized score (GT = 100, random = 0)")
         ax.set_title(title, fontsize=10)
@@ -90,18 +93,22 @@ def accuracy_curves(results: SweepResults, out: Path) -> list[Item]:
         for method in methods:
             rewards = {c.cell.nodes["reward"]: c for c in results.select(task=task, method=method)
                        if c.artifacts.get("reward") is not None}
-            series = [dict(c.stage_output("reward").series.get("reward/heldout_accuracy", [])) for c in rewards.values()]
+            series = [dict(c.stage_output("reward").series.get("reward/heldout_accuracy", []))
+                      for c in rewards.values()]
             steps = sorted({s for points in series for s in points})
             if not steps:
                 continue
             values = np.array([[points.get(s, np.nan) for s in steps] for points in series])
             mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
-            ax.plot(steps, mean, "o-", ms=3, color=colour(method, methods), label=f"{method} ({len(series)} seeds)")
+            seeds = f"{len(series)} seed" + ("s" if len(series) != 1 else "")
+            ax.plot(steps, mean, "o-", ms=3, color=colour(method, methods), label=f"{method} ({seeds})")
             ax.fill_between(steps, mean - std, mean + std, color=colour(method, methods), alpha=0.15)
             drawn = True
         if not drawn:
             items.append(Item(SECTION, title, note="no reward model of this task is in the store yet"))
             continue
+        ax.axhline(0.5, color="tab:gray", ls=":", lw=1, label="chance")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("preference rounds")
         ax.set_ylabel("held-out pairwise accuracy")
         ax.set_title(title, fontsize=10)

@@ -19,6 +19,6 @@ class Item:
 
 
 def slug(*parts: object) -> str:
-    """A file-name-safe stem from parts: ('maze2d-umaze', 'ensemble-disagreement') -> 'maze2d-umaze_ensemble-disagreement'."""
+    """A file-name-safe stem from parts: ('queries', 'maze2d-umaze', 'random') -> 'queries_maze2d-umaze_random'."""
     text = "_".join(str(p) for p in parts if p not in (None, ""))
     return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in text)

@@ -75,7 +75,8 @@ class Table:
         note = f"\n{self.note}\n" if self.note else ""
         paths["md"].write_text(f"{self.title}\n\n{self.markdown()}\n{note}")
         paths["csv"].write_text(self.csv())
-        paths["html"].write_text(f"<!doctype html>\n<meta charset=\"utf-8\">\n<title>{html.escape(self.title)}</title>\n"
+        title = html.escape(self.title)
+        paths["html"].write_text(f"<!doctype html>\n<meta charset=\"utf-8\">\n<title>{title}</title>\n"
                                  f"{STYLE}\n<p>{html.escape(self.title)}</p>\n{self.html()}\n"
                                  + (f"<p>{html.escape(self.note)}</p>\n" if self.note else ""))
         return paths

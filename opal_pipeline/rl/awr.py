@@ -91,6 +91,9 @@ class AWRConfig:
 class AWR:
     """Offline AWR: Gaussian policy and value MLPs, one Adam with two parameter groups."""
 
+    DEVICES = ("cpu", "cuda")  # see rl/device.py
+    device = torch.device("cpu")
+
     def __init__(self, obs_dim: int, act_dim: int, config: AWRConfig, seed: int) -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.refresh_period = config.refresh_period
@@ -113,8 +116,10 @@ class AWR:
     # ------------------------------------------------------------ dataset-level refresh
 
     def _values(self, obs: torch.Tensor) -> torch.Tensor:
-        """(B, D) raw observations -> (B,) V(s)."""
-        return self.value(self.obs_norm(obs)).squeeze(-1)
+        """(B, D) raw observations -> (B,) V(s), on the CPU."""
+        if self.device.type == "cpu":
+            return self.value(self.obs_norm(obs)).squeeze(-1)
+        return self.value(self.obs_norm(obs.to(self.device))).squeeze(-1).cpu()
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """TD(lambda) returns and (standardised) advantages over all N rows, each (N,) float32."""

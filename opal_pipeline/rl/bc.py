@@ -52,6 +52,9 @@ class BC:
 
     refresh_period = 0
 
+    DEVICES = ("cpu", "cuda")  # see rl/device.py
+    device = torch.device("cpu")
+
     def __init__(self, obs_dim: int, act_dim: int, config: BCConfig, seed: int) -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         gen = torch.Generator().manual_seed(seed)

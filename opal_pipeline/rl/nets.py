@@ -120,5 +120,9 @@ def deterministic_act(
     obs = np.asarray(observations, dtype=np.float32)
     if obs.ndim != 2 or obs.shape[1] != obs_dim:
         raise ValueError(f"{owner}.act: observations have shape {obs.shape}; expected (B, {obs_dim})")
-    mean = policy.mean(obs_norm(torch.from_numpy(obs)))
-    return mean.clamp(-1.0, 1.0).numpy().astype(np.float32, copy=False)
+    x = torch.from_numpy(obs)
+    device = obs_norm.mean.device
+    if device.type != "cpu":
+        x = x.to(device)
+    mean = policy.mean(obs_norm(x))
+    return mean.clamp(-1.0, 1.0).cpu().numpy().astype(np.float32, copy=False)

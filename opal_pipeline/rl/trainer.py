@@ -23,6 +23,7 @@ def train(
     batch_size: int,
     seed: int,
     log_every: int = 1000,
+    device: str = "cpu",
 ) -> list[dict[str, float]]:
     """Run `n_updates` updates of `algo` on minibatches drawn uniformly with replacement.
 
@@ -31,6 +32,8 @@ def train(
     every ``algo.refresh_period`` updates (0 = never again); the per-transition fields it
     returns reach ``update`` as ``batch.extras``. Returns one dict per `log_every` updates (and
     one for the last), ``{"step": updates so far, metric: mean over the window, ...}``.
+    `device`: where the batches go (the algorithm's device, see rl/device.py); indices are
+    drawn on the CPU either way, so both devices see the same minibatches.
     """
     for name, value in (("n_updates", n_updates), ("batch_size", batch_size), ("log_every", log_every)):
         if not isinstance(value, int) or value <= 0:
@@ -40,6 +43,15 @@ def train(
     terminals = data.terminals.float()
     period = int(getattr(algo, "refresh_period", 0))
     generator = torch.Generator().manual_seed(seed)
+    on_gpu = torch.device(device).type != "cpu"
+    if on_gpu:  # the whole dataset on the device once; prepare() still gets the CPU copy
+        target = torch.device(device)
+        rows = {"observations": data.observations.to(target), "actions": data.actions.to(target),
+                "rewards": data.rewards.to(target), "next_observations": data.next_observations.to(target),
+                "terminals": terminals.to(target)}
+    else:
+        rows = {"observations": data.observations, "actions": data.actions, "rewards": data.rewards,
+                "next_observations": data.next_observations, "terminals": terminals}
 
     extras: dict[str, torch.Tensor] = {}
     series: list[dict[str, float]] = []
@@ -48,13 +60,17 @@ def train(
     for step in range(n_updates):
         if step == 0 or (period > 0 and step % period == 0):
             extras = _checked_extras(algo.prepare(data), n, type(algo).__name__)
+            if on_gpu:
+                extras = {k: v.to(target) for k, v in extras.items()}
         idx = torch.randint(n, (batch_size,), generator=generator)
+        if on_gpu:
+            idx = idx.to(target)
         batch = Batch(
-            observations=data.observations[idx],
-            actions=data.actions[idx],
-            rewards=data.rewards[idx],
-            next_observations=data.next_observations[idx],
-            terminals=terminals[idx],
+            observations=rows["observations"][idx],
+            actions=rows["actions"][idx],
+            rewards=rows["rewards"][idx],
+            next_observations=rows["next_observations"][idx],
+            terminals=rows["terminals"][idx],
             extras={k: v[idx] for k, v in extras.items()},
         )
         metrics = algo.update(batch)

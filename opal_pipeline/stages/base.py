@@ -24,7 +24,9 @@ Series = dict[str, list[tuple[int, float]]]
 class StageContext:
     """params: the resolved params the key hashes; inputs: role -> upstream artifact;
     out: an empty folder to write into; seed: derived from the params; threads: torch
-    threads this stage may use; labeler_for: dataset file -> labeler (reward stage only)."""
+    threads this stage may use; labeler_for: dataset file -> labeler (reward stage only);
+    device: "cpu" or "cuda", the latter only for a stage declared `gpu` running where a GPU
+    was granted (rl/device.py)."""
 
     params: dict[str, Any]
     inputs: dict[str, Artifact]
@@ -33,6 +35,7 @@ class StageContext:
     threads: int = 1
     labeler_for: Callable[[Path, dict[str, Any]], Labeler] | None = None
     progress: Callable[[str], None] = lambda message: None
+    device: str = "cpu"
 
 
 @dataclass
@@ -59,8 +62,12 @@ class StageOutput:
 @dataclass(frozen=True)
 class StageDef:
     """A stage's name, its behaviour version (bump it when outputs change), its function,
-    and how many CPUs it should hold by default."""
+    and what it needs to be placed: `memory_mb`, an estimate of its peak memory that Ray
+    reserves (a scheduling hint, not a limit; CPUs are the node's threads), and `gpu`, whether
+    it uses a GPU where the cluster has one (it runs on the CPU otherwise)."""
 
     name: str
     version: int
     run: Callable[[StageContext], StageOutput]
+    memory_mb: int = 512
+    gpu: bool = False

@@ -21,7 +21,7 @@ def run(ctx: StageContext) -> StageOutput:
     task = get_task(p["task"])
     max_steps = p["max_steps"] or task.episode_steps
     if "policy" in ctx.inputs:
-        act = load_policy(ctx.inputs["policy"].path).act
+        act = load_policy(ctx.inputs["policy"].path, ctx.device).act
     else:
         probe = task.make_env(None)
         act = random_policy(probe.action_space, p["seed"])
@@ -44,4 +44,4 @@ def run(ctx: StageContext) -> StageOutput:
                                 "eval/episode_length": float(result.lengths.mean())})
 
 
-STAGE = StageDef("evaluate", 1, run)
+STAGE = StageDef("evaluate", 1, run, memory_mb=768, gpu=True)

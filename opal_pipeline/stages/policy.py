@@ -15,6 +15,7 @@ import numpy as np
 from safetensors.torch import load_file, save_file
 
 from opal_pipeline.data.schema import TransitionDataset, read_parquet
+from opal_pipeline.rl.device import to_device
 from opal_pipeline.rl.registry import make_algorithm
 from opal_pipeline.rl.trainer import train
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
@@ -58,11 +59,12 @@ def algorithm_params(p: dict[str, Any]) -> dict[str, Any]:
     return params
 
 
-def load_policy(folder: Path) -> Any:
-    """The trained algorithm of a policy artifact, ready to `act`."""
+def load_policy(folder: Path, device: str = "cpu") -> Any:
+    """The trained algorithm of a policy artifact, ready to `act` (on `device` if it can)."""
     spec = json.loads((folder / POLICY_SPEC_FILE).read_text())
     algo = make_algorithm(spec["algorithm"], spec["obs_dim"], spec["act_dim"], spec["params"], spec["seed"])
     algo.load_state_dict(load_file(folder / POLICY_FILE))
+    to_device(algo, device)
     return algo
 
 
@@ -76,9 +78,10 @@ def run(ctx: StageContext) -> StageOutput:
     if p["normalize_reward"]:
         rewards = standardize(rewards)
     algo = make_algorithm(p["algorithm"], data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
+    device = to_device(algo, ctx.device)  # built on the CPU first: same initial weights everywhere
     history = train(algo, data, rewards, n_updates=p["updates"], batch_size=p["batch_size"], seed=ctx.seed + 1,
-                    log_every=p["log_every"])
-    save_file({k: v.contiguous() for k, v in algo.state_dict().items()}, ctx.out / POLICY_FILE)
+                    log_every=p["log_every"], device=device)
+    save_file({k: v.contiguous().cpu() for k, v in algo.state_dict().items()}, ctx.out / POLICY_FILE)
     (ctx.out / POLICY_SPEC_FILE).write_text(json.dumps({
         "algorithm": p["algorithm"], "obs_dim": data.obs_dim, "act_dim": data.act_dim,
         "params": algorithm_params(p), "seed": ctx.seed}, sort_keys=True))
@@ -90,4 +93,4 @@ def run(ctx: StageContext) -> StageOutput:
     return StageOutput(metrics={f"{k}_final": v[-1][1] for k, v in series.items()}, series=series)
 
 
-STAGE = StageDef("policy", 1, run)
+STAGE = StageDef("policy", 1, run, memory_mb=1024, gpu=True)

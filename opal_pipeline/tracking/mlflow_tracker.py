@@ -137,3 +137,46 @@ class MlflowTracker:
     def finish_sweep(self, status: str) -> None:
         if self.parent_id:
             self.client.set_terminated(self.parent_id, status)
+
+
+def log_report(tracking_uri: str, experiment: str, sweep_key: str, folder: Path,
+               artifact_path: str = "report") -> str | None:
+    """Copy the files under `folder` into the artifacts of the sweep's parent run (found by
+    its `opal.sweep_key` tag) under `artifact_path`; the run's status is left as it is.
+    Returns the run id, or None when the tracking store has no run of that sweep."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        return None
+    runs = client.search_runs([found.experiment_id], f"tags.`opal.sweep_key` = '{sweep_key}'", max_results=1)
+    if not runs:
+        return None
+    run_id = runs[0].info.run_id
+    client.log_artifacts(run_id, str(folder), artifact_path)
+    return run_id
+
+
+def latest_sweep_config(tracking_uri: str, experiment: str) -> dict[str, Any] | None:
+    """The resolved config (`resolved_config.json`) of the latest parent run of the sweep
+    named `experiment`, or None when there is none."""
+    import json
+    import tempfile
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        return None
+    runs = client.search_runs([found.experiment_id], "tags.`opal.sweep_key` != ''",
+                              order_by=["attributes.start_time DESC"], max_results=1)
+    if not runs:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            path = client.download_artifacts(runs[0].info.run_id, "resolved_config.json", tmp)
+        except Exception:  # the run never reached its summary
+            return None
+        return json.loads(Path(path).read_text())
