@@ -68,3 +68,8 @@ def test_bad_override_is_named(tiny_workflow):
         load_sweep(tiny_workflow, ["reward.rounds=x"])
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         load_sweep(tiny_workflow, ["reward.rounds"])
+
+
+def test_shipped_examples_load():
+    sweep = load_sweep(ROOT / "workflows/examples/stay_right.yaml")
+    assert sweep.settings["maze2d-umaze"].dataset.supervisor.endswith("examples/my_prefs.py:stay_right")
