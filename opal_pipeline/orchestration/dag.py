@@ -125,6 +125,10 @@ def build_dag(sweep: SweepConfig) -> Dag:
                              "acquisition": method.acquisition, "seed": seed, "labeler": sweep.labeler}
             reward_params.pop("threads")
             reward_params.pop("policy_rounds")  # every round's model is saved; this picks relabels
+            if method.model == "dropout":
+                # The query-time mask sampler changed (16-bit masks); keyed so that dropout
+                # rewards cached with the old sampler are recomputed, ensemble ones kept.
+                reward_params["dropout_sampler"] = 2
             label = f"{task}/{method.name}/seed{seed}"
             reward = dag.add("reward", reward_params, {"dataset": dataset, "pool": pool}, s.reward.threads, label)
             round_label = label if experiment.round is None else f"{label}/round{experiment.round}"

@@ -52,9 +52,21 @@ class DropoutRewardNet(nn.Module):
         out = []
         for chunk in states.split(self.chunk_states):
             hw = self._features(chunk) * w / (1.0 - self.p)  # (n, H)
-            keep = (torch.rand(chunk.shape[0], self.n_samples, hw.shape[1], generator=generator) >= self.p)
+            keep = self._keep_masks(chunk.shape[0], hw.shape[1], generator)
             out.append(torch.bmm(keep.to(hw.dtype), hw.unsqueeze(-1)).squeeze(-1) + self.head.bias)
         return torch.cat(out)
+
+    def _keep_masks(self, n: int, width: int, generator: torch.Generator) -> torch.Tensor:
+        """(n, passes, width) bool, each True with probability 1 - p, independent.
+
+        Drawn as 16-bit uniforms, four from each 64-bit draw of the generator: one draw per
+        element (torch.rand) cost more than the network's trunk. P(keep) is 1 - p rounded to a
+        multiple of 2^-16 (exact for the paper's p = 0.5).
+        """
+        count = n * self.n_samples * width
+        words = torch.randint(-2 ** 63, 2 ** 63 - 1, ((count + 3) // 4,), generator=generator, dtype=torch.int64)
+        uniform = words.view(torch.int16)[:count].view(n, self.n_samples, width)  # uniform on [-2^15, 2^15)
+        return uniform >= min(round(self.p * 65536) - 32768, 32767)
 
     @torch.no_grad()
     def predict_returns(self, snippets: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -1,0 +1,148 @@
+"""Does workflows/table2.yaml at paper scale fit in 12 hours on this machine?
+
+    python benchmarks/estimate_table2.py [--workflow workflows/table2.yaml]
+
+Measures the unit cost of every stage at the workflow's sizes on small inputs (process CPU
+time, which a busy machine disturbs less than wall time), multiplies by the work the
+workflow asks for, and packs the stages on the machine's cores (Ray runs one 1-thread stage
+per core). Prints the per-stage table, the total, and what would fit in 12 hours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from benchmarks.common import cpu_count, loadavg  # noqa: E402
+from opal_pipeline.config.workflow import load_sweep  # noqa: E402
+from opal_pipeline.data.tasks import get_task  # noqa: E402
+from opal_pipeline.evaluation.rollouts import rollout_returns  # noqa: E402
+from opal_pipeline.preference.reward_models import make_reward_model  # noqa: E402
+from opal_pipeline.rl.base import DatasetTensors  # noqa: E402
+from opal_pipeline.rl.benchmark import updates_per_second  # noqa: E402
+from opal_pipeline.rl.registry import make_algorithm  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cpu_time(fn, repeats: int = 3) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t)
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workflow", default=str(ROOT / "workflows" / "table2.yaml"))
+    parser.add_argument("--hours", type=float, default=12.0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    sweep = load_sweep(args.workflow)
+    print(f"load average {loadavg()}, {cpu_count()} CPUs; workflow {args.workflow}")
+    stages: dict[str, float] = {}  # core-seconds per stage kind, whole sweep
+    for task_name in sweep.tasks:
+        task = get_task(task_name)
+        s = sweep.settings[task_name]
+        probe = task.make_env(None)
+        obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+        probe.close()
+        n = s.dataset.steps
+        seeds = len(sweep.seeds)
+        methods = list(sweep.methods)
+        policies = (len(methods) + len(sweep.baselines)) * seeds * len(sweep.algorithms)
+
+        # dataset: generation rate on 20k transitions
+        t = cpu_time(lambda: task.generate(20000, 0, s.dataset.action_noise), 1)
+        stages["dataset"] = stages.get("dataset", 0) + t / 20000 * n
+
+        # reward: the forward cost per member-state, measured on the paper's MLP
+        zeros = torch.zeros(obs_dim)
+        ens = make_reward_model("ensemble", obs_dim, tuple(s.reward.hidden_sizes), s.reward.ensemble_size, 0.5, 30,
+                                0, zeros, zeros + 1)
+        drop = make_reward_model("dropout", obs_dim, tuple(s.reward.hidden_sizes), 1, s.reward.dropout,
+                                 s.reward.dropout_passes, 0, zeros, zeros + 1)
+        states = torch.randn(8192, obs_dim)
+        snips = torch.randn(100, s.queries.snippet_length, obs_dim)
+        ens_state = cpu_time(lambda: ens.predict_rewards(states)) / len(states)  # all members
+        drop_state = cpu_time(lambda: drop.mean_reward(states)) / len(states)
+        drop_snip = cpu_time(lambda: drop.predict_returns(snips)) / len(snips)
+        ens_step = cpu_time(lambda: ens.member_rewards(torch.randn(ens.train_members, 2, s.queries.snippet_length,
+                                                                    obs_dim)).sum().backward())
+        length, rounds = s.queries.snippet_length, s.reward.rounds
+        evals = (rounds + 1) * (2 * s.queries.heldout_pairs * length + s.reward.correlation_sample)
+        labels = s.reward.initial_pairs + rounds * s.reward.queries_per_round
+        steps = s.reward.initial_epochs * s.reward.initial_pairs + sum(
+            s.reward.initial_pairs + r * s.reward.queries_per_round for r in range(1, rounds + 1))
+        steps = int(np.ceil(steps / s.reward.batch_size))
+        reward, relabel = 0.0, 0.0
+        for m in methods:
+            dropout = m.startswith("dropout")
+            per_state = drop_state if dropout else ens_state
+            score = 0.0 if m == "random" else rounds * s.queries.pool_snippets * (
+                drop_snip if dropout else ens_state * length)
+            train = steps * ens_step * (1 / s.reward.ensemble_size if dropout else 1)
+            reward += seeds * (score + evals * per_state + train)
+            relabel += seeds * n * per_state
+        stages["reward"] = stages.get("reward", 0) + reward
+        stages["relabel"] = stages.get("relabel", 0) + relabel
+        del labels
+
+        # policy: updates at the task's sizes, plus the dataset-wide refresh (prepare) every period
+        algo_name = sweep.algorithms[0]
+        rate, _, _ = updates_per_second(algo_name, seconds=5, batch_size=s.rl.batch_size, obs_dim=obs_dim,
+                                        act_dim=act_dim)
+        algo = make_algorithm(algo_name, obs_dim, act_dim, dict(s.rl.params.get(algo_name, {})), seed=0)
+        m = 100_000
+        obs = torch.randn(m + 1, obs_dim)
+        data = DatasetTensors(observations=obs[:-1], actions=torch.rand(m, act_dim) * 2 - 1, rewards=torch.randn(m),
+                              next_observations=obs[1:], terminals=torch.zeros(m, dtype=torch.bool),
+                              timeouts=torch.zeros(m, dtype=torch.bool),
+                              episode_ends=torch.arange(m) == m - 1, next_is_following=torch.ones(m, dtype=torch.bool))
+        prepare = cpu_time(lambda: algo.prepare(data), 2) / m * n
+        period = int(getattr(algo, "refresh_period", 0))
+        refreshes = 1 + (s.rl.updates - 1) // period if period else 1
+        per_policy = s.rl.updates / rate + refreshes * prepare
+        stages["policy"] = stages.get("policy", 0) + policies * per_policy
+
+        # evaluate: lockstep rollouts incl. building the envs
+        episodes, max_steps = s.evaluation.episodes, s.evaluation.max_steps or task.episode_steps
+        act = algo.act
+        t0 = time.perf_counter()
+        rollout_returns(task.make_env, act, 5, 0, max_steps)
+        per_eval = (time.perf_counter() - t0) / 5 * episodes
+        stages["evaluate"] = stages.get("evaluate", 0) + (policies + 1) * per_eval
+        print(f"{task_name}: {n:,} transitions; {policies} policies x {s.rl.updates:,} {algo_name} updates "
+              f"({rate:.0f} updates/s, {refreshes} refreshes of {prepare:.1f} s = "
+              f"{refreshes * prepare / per_policy:.0%} of a policy's {per_policy / 3600:.2f} h); "
+              f"ensemble {1 / ens_state:,.0f} states/s x {s.reward.ensemble_size} members, "
+              f"dropout {1 / drop_snip:,.0f} snippets/s scored")
+    total = sum(stages.values())
+    cores = cpu_count()
+    print("\n| stage | core-hours |\n|---|---|")
+    for k, v in stages.items():
+        print(f"| {k} | {v / 3600:.2f} |")
+    wall = total / cores
+    print(f"| total | {total / 3600:.2f} (about {wall / 3600:.1f} h on {cores} cores, perfectly packed) |")
+    fits = wall <= args.hours * 3600
+    print(f"\nfits in {args.hours:g} h: {'yes' if fits else 'no'}")
+    if not fits:
+        fixed = total - stages["policy"]
+        room = args.hours * 3600 * cores - fixed
+        print(f"the policy stage is {stages['policy'] / total:.0%} of the work; with everything else as is, "
+              f"the RL budget that fits is {max(room, 0) / stages['policy']:.2f} x the workflow's "
+              f"(rl.updates {int(s.rl.updates * max(room, 0) / stages['policy']):,} at the same refresh period)")
+
+
+if __name__ == "__main__":
+    main()
