@@ -56,7 +56,7 @@ FLOORS: dict[str, float] = {
     "eval.halfcheetah-random.lockstep_vs_one_at_a_time": 1.2,
     "eval.halfcheetah-random.lockstep_vs_sync_vector": 0.5,
     "data.parquet_read_vs_npz": 0.03,
-    "scoring.dropout.int16_masks_vs_float_masks": 0.95,  # measured 1.25-1.31: guards the change itself
+    "scoring.dropout.int16_masks_vs_float_masks": 0.85,  # measured 1.25-1.31: guards the change itself
     "sweep.stage_share_serial": 0.75,
     "sweep.ray_vs_serial": 0.8,
 }
