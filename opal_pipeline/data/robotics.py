@@ -48,31 +48,31 @@ def patch_joint_type_comparisons() -> None:
             raise ValueError(f"Joint with name '{name}' is not part of the model!")
         return joint_id, int(model.jnt_type[joint_id])
 
-    def get_joint_qpos(model, data, name):
+    def _span(model, name, on_qpos: bool) -> slice:
         joint_id, joint_type = _joint(model, name)
-        start = model.jnt_qposadr[joint_id]
-        return data.qpos[start:start + _ndim(joint_type, 7, 4)].copy()
+        if on_qpos:
+            start, ndim = model.jnt_qposadr[joint_id], _ndim(joint_type, 7, 4)
+        else:
+            start, ndim = model.jnt_dofadr[joint_id], _ndim(joint_type, 6, 3)
+        return slice(start, start + ndim)
+
+    def _setter(on_qpos: bool):
+        def set_joint(model, data, name, value):
+            span = _span(model, name, on_qpos)
+            value = np.array(value)
+            ndim = span.stop - span.start
+            if ndim > 1:
+                assert value.shape == (ndim,), f"Value has incorrect shape {name}: {value}"
+            (data.qpos if on_qpos else data.qvel)[span] = value
+        return set_joint
+
+    def get_joint_qpos(model, data, name):
+        return data.qpos[_span(model, name, True)].copy()
 
     def get_joint_qvel(model, data, name):
-        joint_id, joint_type = _joint(model, name)
-        start = model.jnt_dofadr[joint_id]
-        return data.qvel[start:start + _ndim(joint_type, 6, 3)].copy()
+        return data.qvel[_span(model, name, False)].copy()
 
-    def set_joint_qpos(model, data, name, value):
-        joint_id, joint_type = _joint(model, name)
-        start, ndim = model.jnt_qposadr[joint_id], _ndim(joint_type, 7, 4)
-        value = np.array(value)
-        if ndim > 1:
-            assert value.shape == (ndim,), f"Value has incorrect shape {name}: {value}"
-        data.qpos[start:start + ndim] = value
-
-    def set_joint_qvel(model, data, name, value):
-        joint_id, joint_type = _joint(model, name)
-        start, ndim = model.jnt_dofadr[joint_id], _ndim(joint_type, 6, 3)
-        value = np.array(value)
-        if ndim > 1:
-            assert value.shape == (ndim,), f"Value has incorrect shape {name}: {value}"
-        data.qvel[start:start + ndim] = value
+    set_joint_qpos, set_joint_qvel = _setter(True), _setter(False)
 
     mu.get_joint_qpos, mu.get_joint_qvel = get_joint_qpos, get_joint_qvel
     mu.set_joint_qpos, mu.set_joint_qvel = set_joint_qpos, set_joint_qvel
