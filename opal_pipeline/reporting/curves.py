@@ -72,14 +72,20 @@ def score_curves(results: SweepResults, out: Path) -> list[Item]:
                 label = "ground-truth reward" if baseline == "gt" else f"{baseline} reward"
                 ax.axhline(mean, color=colour(baseline, methods), ls="--" if baseline == "gt" else ":", lw=1.2,
                            label=label)
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("preference rounds (queries after the initial pairs)")
-        ax.set_ylabel("normalized score (GT = 100, random = 0)")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _finish_axes(ax, "preference rounds (queries after the initial pairs)",
+                     "normalized score (GT = 100, random = 0)", title)
         items.append(Item(SECTION, title, save(fig, out / f"{slug('curve_score', task, algorithm)}.png")))
     return items
+
+
+def _finish_axes(ax, xlabel: str, ylabel: str, title: str) -> None:
+    """Integer round ticks, labels, title, grid and legend: the look every curve shares."""
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
 
 
 def accuracy_curves(results: SweepResults, out: Path) -> list[Item]:
@@ -108,11 +114,6 @@ def accuracy_curves(results: SweepResults, out: Path) -> list[Item]:
             items.append(Item(SECTION, title, note="no reward model of this task is in the store yet"))
             continue
         ax.axhline(0.5, color="tab:gray", ls=":", lw=1, label="chance")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("preference rounds")
-        ax.set_ylabel("held-out pairwise accuracy")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _finish_axes(ax, "preference rounds", "held-out pairwise accuracy", title)
         items.append(Item(SECTION, title, save(fig, out / f"{slug('curve_accuracy', task)}.png")))
     return items
