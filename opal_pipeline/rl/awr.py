@@ -123,8 +123,7 @@ class AWR:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """TD(lambda) returns and (standardised) advantages over all N rows, each (N,) float32."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         values, next_values = dataset_values(
             self._values, data.observations, data.next_observations,
             data.next_is_following, data.terminals,

@@ -67,8 +67,7 @@ class BC:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """Fit the observation normaliser once; BC needs no per-transition fields."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         return {}
 
     def policy_loss(self, obs_n: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -28,16 +28,18 @@ from torch import nn
 
 from opal_pipeline.rl.base import Batch, DatasetTensors, check_positive, check_unit_interval
 from opal_pipeline.rl.modules import (
-    VAE,
     AlgorithmState,
     QEnsemble,
+    VAE,
     act_generator,
+    critic_td_loss,
     frozen_copy,
     hidden_sizes_ok,
     in_chunks,
     observations_tensor,
     polyak,
     repeat_rows,
+    soft_clipped_backup,
 )
 from opal_pipeline.rl.nets import ObsNormalizer, mlp
 
@@ -138,8 +140,7 @@ class BCQ:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """Fit the observation normaliser once; BCQ needs no per-transition fields."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         return {}
 
     # ------------------------------------------------------------ losses
@@ -147,21 +148,19 @@ class BCQ:
     @torch.no_grad()
     def td_target(self, batch: Batch, next_n: torch.Tensor) -> torch.Tensor:
         """(B,) soft clipped double-Q target, maximised over n perturbed VAE proposals."""
-        n, batch_size = self.config.n_target_samples, next_n.shape[0]
+        n = self.config.n_target_samples
         next_rep = repeat_rows(next_n, n)
         proposals = in_chunks(
             lambda obs: self.actor_target(obs, self.vae.decode(obs, self.generator)), next_rep)
         q = self.critic_target(next_rep, proposals)                               # (2, B n)
-        lam = self.config.lmbda
-        soft = lam * q.min(dim=0).values + (1.0 - lam) * q.max(dim=0).values
-        next_q = soft.view(batch_size, n).max(dim=1).values
+        next_q = soft_clipped_backup(q, self.config.lmbda, n)
         return batch.rewards + self.config.gamma * (1.0 - batch.terminals) * next_q
 
     def critic_loss(self, obs_n: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(sum over critics of E[(Q_e(s, a) - y)^2], Q(s, a) (2, B))."""
         q = self.critic(obs_n, actions)
-        return (q - target).square().mean(dim=1).sum(), q
+        return critic_td_loss(q, target), q
 
     def actor_loss(self, obs_n: torch.Tensor) -> torch.Tensor:
         """-E[Q_1(s, xi(s, G(s)))], critic weights detached."""

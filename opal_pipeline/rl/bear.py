@@ -30,17 +30,19 @@ import torch
 
 from opal_pipeline.rl.base import Batch, DatasetTensors, check_positive, check_unit_interval
 from opal_pipeline.rl.modules import (
-    VAE,
     AlgorithmState,
     QEnsemble,
     Scalar,
     TanhGaussianActor,
+    VAE,
     act_generator,
+    critic_td_loss,
     frozen_copy,
     hidden_sizes_ok,
     observations_tensor,
     polyak,
     repeat_rows,
+    soft_clipped_backup,
 )
 from opal_pipeline.rl.nets import ObsNormalizer
 
@@ -181,8 +183,7 @@ class BEAR:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """Fit the observation normaliser once; BEAR needs no per-transition fields."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         return {}
 
     # ------------------------------------------------------------ losses
@@ -194,16 +195,14 @@ class BEAR:
         mu, log_std = self.actor_target(next_n)
         actions, _, _ = TanhGaussianActor.sample_from(mu, log_std, self.generator, n)   # (B, n, A)
         q = self.critic_target(repeat_rows(next_n, n), actions.reshape(batch_size * n, -1))
-        lam = self.config.lmbda
-        soft = lam * q.min(dim=0).values + (1.0 - lam) * q.max(dim=0).values
-        next_q = soft.view(batch_size, n).max(dim=1).values
+        next_q = soft_clipped_backup(q, self.config.lmbda, n)
         return batch.rewards + self.config.gamma * (1.0 - batch.terminals) * next_q
 
     def critic_loss(self, obs_n: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
                     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(sum over critics of E[(Q_e(s, a) - y)^2], Q(s, a) (E, B))."""
         q = self.critic(obs_n, actions)
-        return (q - target).square().mean(dim=1).sum(), q
+        return critic_td_loss(q, target), q
 
     def actor_loss(self, obs_n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(actor loss + log alpha's Lagrange loss, MMD (B,), min_e Qbar_e (B,))."""

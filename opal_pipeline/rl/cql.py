@@ -38,6 +38,7 @@ from opal_pipeline.rl.modules import (
     QEnsemble,
     Scalar,
     TanhGaussianActor,
+    critic_td_loss,
     frozen_copy,
     hidden_sizes_ok,
     observations_tensor,
@@ -155,8 +156,7 @@ class CQL:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """Fit the observation normaliser once; CQL needs no per-transition fields."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         return {}
 
     # ------------------------------------------------------------ losses
@@ -221,7 +221,7 @@ class CQL:
                             all_actions.reshape(batch_size * (k + 1), -1))
         q_all = q_all.view(q_all.shape[0], batch_size, k + 1)                 # (2, B, 1 + 3n)
         q_data = q_all[:, :, 0]
-        td_loss = (q_data - target).square().mean(dim=1).sum()
+        td_loss = critic_td_loss(q_data, target)
         temp = self.config.cql_temperature
         if self.config.min_q_version == 3:
             logits = q_all[:, :, 1:] - log_rho

@@ -116,8 +116,7 @@ class IQL:
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:
         """Fit the observation normaliser once; IQL needs no per-transition fields."""
-        if self.config.normalize_observations and not bool(self.obs_norm.fitted):
-            self.obs_norm.fit(data.observations)
+        self.obs_norm.fit_once(data.observations, self.config.normalize_observations)
         return {}
 
     # ------------------------------------------------------------ losses

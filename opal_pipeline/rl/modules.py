@@ -119,6 +119,17 @@ class QEnsemble(nn.Module):
         return self.net(torch.cat([obs, actions], dim=-1), detach_params).squeeze(-1)
 
 
+def soft_clipped_backup(q: torch.Tensor, lam: float, n: int) -> torch.Tensor:
+    """(B,) max over n samples of lam min_e Q_e + (1 - lam) max_e Q_e; q (E, B n), rows grouped by state."""
+    soft = lam * q.min(dim=0).values + (1.0 - lam) * q.max(dim=0).values
+    return soft.view(-1, n).max(dim=1).values
+
+
+def critic_td_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Sum over critics of E[(Q_e(s, a) - y)^2]; q (E, B), target (B,)."""
+    return (q - target).square().mean(dim=1).sum()
+
+
 def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau source, for all parameters at once."""
     with torch.no_grad():

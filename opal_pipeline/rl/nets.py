@@ -67,6 +67,11 @@ class ObsNormalizer(nn.Module):
         self.std.copy_(x.std(dim=0, correction=0).clamp_min(1e-3).float())
         self.fitted.fill_(True)
 
+    def fit_once(self, observations: torch.Tensor, enabled: bool) -> None:
+        """Fit on the first call when `enabled`; later calls (and loaded states) keep the statistics."""
+        if enabled and not bool(self.fitted):
+            self.fit(observations)
+
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         return (observations - self.mean) / self.std
 
