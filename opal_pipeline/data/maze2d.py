@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import gymnasium
@@ -164,6 +164,21 @@ def make_point_maze(spec: MazeSpec) -> Any:
     return env
 
 
+@lru_cache(maxsize=None)
+def compiled_maze_model(maze_map: tuple[tuple[int, ...], ...]) -> Any:
+    """The compiled ``mujoco.MjModel`` of the PointMaze `maze_map`, built once per process.
+
+    Building a PointMaze env writes and compiles its MJCF (~0.1-0.3 s here, some 1,500 env
+    steps' worth); an evaluate stage needs one env per episode.  The model is only read by
+    ``mj_step`` / ``mj_forward`` (the state lives in ``MjData``), so every env of a process
+    shares it and makes its own ``MjData`` (~0.5 ms).  Never modify the returned model.
+    """
+    env = make_point_maze(MazeSpec("compile", maze_map, (0, 0), 1))
+    model = env.model
+    env.close()
+    return model
+
+
 def _place_ball(model: Any, data: Any, xy: np.ndarray) -> None:
     """Reset the simulation with the ball at rest at `xy` (2,) (as ``MujocoEnv.reset``)."""
     mujoco.mj_resetData(model, data)
@@ -285,8 +300,8 @@ class Maze2dEvalEnv(gymnasium.Env):
 
     def __init__(self, maze: str | MazeSpec) -> None:
         self.spec_maze = get_maze(maze)
-        self._env = make_point_maze(self.spec_maze)
-        self._model, self._data = self._env.model, self._env.data
+        self._model = compiled_maze_model(self.spec_maze.maze_map)  # shared, read-only
+        self._data = mujoco.MjData(self._model)
         self._goal_xy = self.spec_maze.goal_xy
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
         self.action_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -324,10 +339,7 @@ class Maze2dEvalEnv(gymnasium.Env):
         return self._obs(), reward, False, truncated, info
 
     def close(self) -> None:
-        """Close the underlying gymnasium-robotics env."""
-        if self._env is not None:
-            self._env.close()
-            self._env = None
+        """Nothing to release: the model is shared and the MjData is freed with the env."""
 
 
 def make_maze2d_eval_env(maze: str | MazeSpec, seed: int | None = None) -> Maze2dEvalEnv:

@@ -124,6 +124,31 @@ def test_direct_stepping_matches_env_step_bit_for_bit():
         fast.close()
 
 
+@pytest.mark.mujoco
+def test_eval_envs_share_one_compiled_model_and_step_as_the_robotics_env():
+    spec = MAZES["umaze"]
+    first, second = Maze2dEvalEnv(spec), Maze2dEvalEnv(spec)
+    reference = make_point_maze(spec)
+    try:
+        assert first._model is second._model and first._data is not second._data
+        actions = np.random.default_rng(1).uniform(-1, 1, size=(200, 2))
+        first.reset(seed=4)
+        second.reset(seed=4)
+        reference.reset(seed=0)
+        _place_ball(reference.model, reference.data, first._data.qpos[:2].copy())
+        np.testing.assert_array_equal(reference.data.qpos, first._data.qpos)
+        for t, action in enumerate(actions):
+            # Interleaved with another env on the same model, stepped further ahead.
+            second.step(-action)
+            obs = first.step(action)[0]
+            expected = reference.step(action)[0]["observation"].astype(np.float32)
+            np.testing.assert_array_equal(obs, expected, err_msg=f"step {t}")
+    finally:
+        first.close()
+        second.close()
+        reference.close()
+
+
 # ---------------------------------------------------------------- controller
 
 
