@@ -49,6 +49,7 @@ def compute_bound(report: Report, quick: bool) -> dict[str, float]:
     peaks = {}
     gen = torch.Generator().manual_seed(0)
     states = torch.randn(4096 if quick else 65536, OBS_DIM, generator=gen)
+    relabel_states = torch.randn(16384 if quick else 262144, OBS_DIM, generator=gen)
     model = _ensemble()
     pairs = 8 if quick else 64
     batch = torch.randn(7, pairs * 2, LENGTH, OBS_DIM, generator=gen)
@@ -65,6 +66,7 @@ def compute_bound(report: Report, quick: bool) -> dict[str, float]:
         torch.set_num_threads(threads)
         t_fwd = best_time(lambda: model.predict_rewards(states), 2 if quick else 5)
         t_fb = best_time(fwd_bwd, 2 if quick else 5)
+        t_relabel = best_time(lambda: model.mean_reward(relabel_states), 2 if quick else 3)
         peak = max(peak, matmul_peak(threads))  # before and after: the best of both
         torch.set_num_threads(1)
         peaks[threads] = peak
@@ -73,6 +75,10 @@ def compute_bound(report: Report, quick: bool) -> dict[str, float]:
         report.note(f"matmul peak {threads} thread(s): {peak:.1f} GFLOP/s float32")
         report.add(f"reward.forward_vs_peak.t{threads}", fwd / peak,
                    f"(ensemble of 7 forward {fwd:.1f} GFLOP/s, {len(states) * 7 / t_fwd / 1e6:.2f} M member-states/s)")
+        relabel = forward_flops() * len(relabel_states) * 7 / t_relabel / 1e9
+        report.add(f"reward.relabel_vs_peak.t{threads}", relabel / peak,
+                   f"(relabel stage's mean_reward over {len(relabel_states):,} states: {relabel:.1f} GFLOP/s, "
+                   f"1M transitions in {t_relabel * 1e6 / len(relabel_states):.1f} s)")
         report.add(f"reward.fwd_bwd_vs_peak.t{threads}", fb / peak,
                    f"(BT step, {pairs} pairs x 2 x 50 states x 7 members: {fb:.1f} GFLOP/s, {t_fb * 1e3:.0f} ms/step)")
     report.note(f"forward {forward_flops() / 1e6:.3f} MFLOP per state per member (obs dim {OBS_DIM}), "
@@ -189,6 +195,40 @@ def dropout_masks(report: Report, quick: bool) -> None:
                f"{t['float_masks']:.2f} s with one torch.rand per mask element as before)")
 
 
+def _ensemble_rewards_batched(model: EnsembleRewardNet, states: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
+    """The ensemble inference as it was before per-member GEMMs: one baddbmm per layer over
+    all members (the first layer one GEMM against all members side by side), 4096-state chunks."""
+    out = []
+    with torch.no_grad():
+        for x in states.split(chunk):
+            h = (x - model.obs_mean) / model.obs_std
+            w0, b0 = model.weights[0], model.biases[0]
+            m, d, width = w0.shape
+            h = (h @ w0.permute(1, 0, 2).reshape(d, m * width)).reshape(-1, m, width).transpose(0, 1) + b0
+            for w, b in zip(model.weights[1:], model.biases[1:]):
+                h = torch.baddbmm(b, torch.relu(h), w)
+            out.append(h.squeeze(-1).T)
+    return torch.cat(out)
+
+
+def ensemble_gemm_paths(report: Report, quick: bool) -> None:
+    """Before/after of the ensemble inference change (per-member addmm vs batched baddbmm)."""
+    model = _ensemble()
+    states = torch.randn(8192 if quick else 65536, OBS_DIM, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(model.predict_rewards(states), _ensemble_rewards_batched(model, states),
+                               rtol=1e-4, atol=1e-5)
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        t = interleaved({
+            "batched": lambda: _ensemble_rewards_batched(model, states),
+            "per_member": lambda: model.predict_rewards(states),
+        }, 2 if quick else 3)
+        torch.set_num_threads(1)
+        report.add(f"reward.forward_per_member_vs_batched.t{threads}", t["batched"] / t["per_member"],
+                   f"({len(states):,} states x 7 members, {threads} thread(s): {t['per_member']:.2f} s now, "
+                   f"{t['batched']:.2f} s with one baddbmm per layer as before)")
+
+
 def scaling(report: Report, quick: bool, threads: int = 2) -> None:
     """Scoring time vs pool size at 5 pairs per snippet; linear means constant time per pair."""
     torch.set_num_threads(threads)
@@ -216,4 +256,5 @@ def run(report: Report, quick: bool) -> None:
     training(report, quick)
     scoring(report, quick)
     dropout_masks(report, quick)
+    ensemble_gemm_paths(report, quick)
     scaling(report, quick)

@@ -33,6 +33,8 @@ from benchmarks.common import Report, cpu_count, loadavg  # noqa: E402
 FLOORS: dict[str, float] = {
     "reward.forward_vs_peak.t1": 0.30,
     "reward.forward_vs_peak.t2": 0.05,  # 2 threads on 2 shared cores: the peak and the forward rarely get both
+    "reward.relabel_vs_peak.t1": 0.30,
+    "reward.relabel_vs_peak.t2": 0.05,
     "reward.fwd_bwd_vs_peak.t1": 0.25,
     "reward.fwd_bwd_vs_peak.t2": 0.05,
     "reward.train_batched_vs_member_loop": 0.40,
@@ -56,7 +58,9 @@ FLOORS: dict[str, float] = {
     "eval.halfcheetah-random.lockstep_vs_one_at_a_time": 1.2,
     "eval.halfcheetah-random.lockstep_vs_sync_vector": 0.5,
     "data.parquet_read_vs_npz": 0.03,
-    "scoring.dropout.int16_masks_vs_float_masks": 0.85,  # measured 1.25-1.31: guards the change itself
+    "scoring.dropout.int16_masks_vs_float_masks": 0.85,
+    "reward.forward_per_member_vs_batched.t1": 0.85,  # measured 1.35: guards the change itself
+    "reward.forward_per_member_vs_batched.t2": 0.85,  # measured 1.59  # measured 1.25-1.31: guards the change itself
     "sweep.stage_share_serial": 0.75,
     "sweep.ray_vs_serial": 0.8,
 }

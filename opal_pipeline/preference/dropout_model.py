@@ -17,7 +17,7 @@ class DropoutRewardNet(nn.Module):
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], dropout: float, passes: int, seed: int,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
-                 chunk_states: int = 16384):
+                 chunk_states: int = 4096):
         super().__init__()
         self.n_samples = passes
         self.p = dropout

@@ -38,6 +38,12 @@ def _linear_init(fan_in: int, fan_out: int, members: int, generator: torch.Gener
     return weight, bias
 
 
+PER_MEMBER_MIN_ROWS = 2048
+"""Rows per member from which training runs one GEMM per member instead of one batched GEMM
+over all members (measured here: at 1,600 rows they tie; at 6,400 per-member is 1.13x faster).
+Inference (``predict_rewards``) always runs per member, in chunks of ``chunk_states``."""
+
+
 class EnsembleRewardNet(nn.Module):
     """M independent MLPs r_m(s) evaluated as one batched matmul per layer.
 
@@ -48,7 +54,7 @@ class EnsembleRewardNet(nn.Module):
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, seed: int,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
-                 chunk_states: int = 4096):
+                 chunk_states: int = 2048):
         super().__init__()
         self.n_samples = members
         self.train_members = members
@@ -69,12 +75,18 @@ class EnsembleRewardNet(nn.Module):
         self.register_buffer("obs_std", torch.ones(obs_dim) if obs_std is None else obs_std.float().clamp_min(1e-6))
 
     def _forward_stacked(self, x: torch.Tensor) -> torch.Tensor:
-        """x (M, B, D) or (B, D) -> rewards (M, B).
+        """x (M, B, D) or (B, D) -> rewards (M, B), for training batches.
 
-        States shared by every member (B, D) go through the first layer as one GEMM
-        against all members' weights side by side, (B, D) @ (D, M*H), instead of M small ones.
+        With at least PER_MEMBER_MIN_ROWS rows per member, each member's layers are their own
+        GEMMs (``_forward_per_member``); with fewer (a few pairs per step, the default), each
+        layer is one ``baddbmm`` over all members, which costs M times fewer kernel calls.
+        States shared by every member (B, D) then go through the first layer as one GEMM
+        against all members' weights side by side, (B, D) @ (D, M*H).  The two paths agree to
+        float32 rounding, not bit for bit; which one runs depends only on the batch shape.
         """
         h = (x - self.obs_mean) / self.obs_std
+        if h.shape[-2] >= PER_MEMBER_MIN_ROWS:
+            return self._forward_per_member(h)
         w0, b0 = self.weights[0], self.biases[0]
         if h.dim() == 2:
             m, d, width = w0.shape
@@ -82,8 +94,21 @@ class EnsembleRewardNet(nn.Module):
         else:
             h = torch.baddbmm(b0, h, w0)
         for w, b in zip(self.weights[1:], self.biases[1:]):
-            h = torch.baddbmm(b, torch.relu(h), w)
+            h = torch.baddbmm(b, h.relu_(), w)
         return h.squeeze(-1)
+
+    def _forward_per_member(self, h: torch.Tensor) -> torch.Tensor:
+        """Standardised h (M, B, D) or shared (B, D) -> rewards (M, B), one GEMM per member and
+        layer.  At a few thousand rows these reach ~0.9 of the matmul peak at 1 and 2 threads
+        here, where one batched ``baddbmm`` per layer reaches 0.6-0.7 (benchmarks/bench_reward.py)."""
+        rewards = []
+        for k in range(self.weights[0].shape[0]):
+            x = h if h.dim() == 2 else h[k]
+            x = torch.addmm(self.biases[0][k], x, self.weights[0][k])
+            for w, b in zip(self.weights[1:], self.biases[1:]):
+                x = torch.addmm(b[k], x.relu_(), w[k])
+            rewards.append(x.squeeze(-1))
+        return torch.stack(rewards)
 
     def member_rewards(self, states: torch.Tensor) -> torch.Tensor:
         """states (M, B, L, D) -> rewards (M, B, L), with gradient."""
@@ -93,7 +118,8 @@ class EnsembleRewardNet(nn.Module):
     @torch.no_grad()
     def predict_rewards(self, states: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """states (n, D) -> (n, M), in chunks so memory stays bounded."""
-        out = [self._forward_stacked(chunk).T for chunk in states.split(self.chunk_states)]
+        out = [self._forward_per_member((chunk - self.obs_mean) / self.obs_std).T
+               for chunk in states.split(self.chunk_states)]
         return torch.cat(out)
 
     @torch.no_grad()

@@ -30,4 +30,4 @@ def run(ctx: StageContext) -> StageOutput:
                                 "relabel/gt_correlation": corr})
 
 
-STAGE = StageDef("relabel", 1, run)
+STAGE = StageDef("relabel", 2, run)

@@ -118,4 +118,4 @@ def run(ctx: StageContext) -> StageOutput:
     return StageOutput(metrics={f"{k}_final": v for k, v in final.items()}, series=result.series)
 
 
-STAGE = StageDef("reward", 1, run, memory_mb=1024)
+STAGE = StageDef("reward", 2, run, memory_mb=1024)

@@ -20,6 +20,22 @@ def test_ensemble_returns_matrix_and_member_diversity():
     torch.testing.assert_close(rewards.sum(-1).T, returns)
 
 
+def test_ensemble_per_member_and_batched_paths_agree():
+    """Training switches from one baddbmm per layer to one addmm per member at
+    PER_MEMBER_MIN_ROWS rows; inference always runs per member. Same function, to rounding."""
+    from opal_pipeline.preference.reward_models import PER_MEMBER_MIN_ROWS
+
+    net = EnsembleRewardNet(4, (32, 16), members=3, seed=1)
+    gen = torch.Generator().manual_seed(0)
+    few = torch.randn(3, PER_MEMBER_MIN_ROWS - 1, 4, generator=gen)
+    many = torch.cat([few, torch.randn(3, 1, 4, generator=gen)], 1)
+    small, large = net.member_rewards(few.unsqueeze(2)), net.member_rewards(many.unsqueeze(2))
+    torch.testing.assert_close(large[:, :-1], small, rtol=1e-5, atol=1e-6)
+    shared = many[0]
+    torch.testing.assert_close(net.predict_rewards(shared).T, net.member_rewards(
+        shared.expand(3, -1, -1).unsqueeze(2)).squeeze(-1), rtol=1e-5, atol=1e-6)
+
+
 def test_ensemble_is_reproducible():
     a = EnsembleRewardNet(3, (16,), members=2, seed=5).predict_returns(torch.ones(2, 3, 3))
     b = EnsembleRewardNet(3, (16,), members=2, seed=5).predict_returns(torch.ones(2, 3, 3))
@@ -27,13 +43,13 @@ def test_ensemble_is_reproducible():
 
 
 def test_dropout_passes_equal_full_masked_forward():
-    net = DropoutRewardNet(3, (16, 8), dropout=0.5, passes=6, seed=0)
-    states = torch.randn(10, 3)
+    net = DropoutRewardNet(3, (16, 16), dropout=0.5, passes=6, seed=0)
+    states = torch.randn(10, 3, generator=torch.Generator().manual_seed(3))
     samples = net.predict_rewards(states, torch.Generator().manual_seed(1))
     assert samples.shape == (10, 6)
     assert samples.std(1).min() > 0  # passes differ
     # the mean over many passes approaches the deterministic (expected) reward
-    many = DropoutRewardNet(3, (16, 8), dropout=0.5, passes=4000, seed=0)
+    many = DropoutRewardNet(3, (16, 16), dropout=0.5, passes=4000, seed=0)
     many.load_state_dict(net.state_dict())
     torch.testing.assert_close(many.predict_rewards(states).mean(1), net.mean_reward(states), atol=0.05, rtol=0.05)
 
