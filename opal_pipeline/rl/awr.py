@@ -37,7 +37,7 @@ from opal_pipeline.rl.base import (
     module_tensors,
     optimizer_tensors,
 )
-from opal_pipeline.rl.nets import GaussianPolicy, ObsNormalizer, deterministic_act, mlp
+from opal_pipeline.rl.nets import GaussianPolicy, ObsNormalizer, deterministic_act, mlp, mlp_inference
 from opal_pipeline.rl.returns import dataset_values, td_lambda_returns
 
 ADV_EPS = 1e-5
@@ -118,7 +118,7 @@ class AWR:
     def _values(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, D) raw observations -> (B,) V(s), on the CPU."""
         if self.device.type == "cpu":
-            return self.value(self.obs_norm(obs)).squeeze(-1)
+            return mlp_inference(self.value, self.obs_norm(obs)).squeeze(-1)
         return self.value(self.obs_norm(obs.to(self.device))).squeeze(-1).cpu()
 
     def prepare(self, data: DatasetTensors) -> dict[str, torch.Tensor]:

@@ -87,7 +87,7 @@ def dataset_values(
     next_observations: torch.Tensor,
     next_is_following: torch.Tensor,
     terminals: torch.Tensor,
-    chunk_size: int = 4096,
+    chunk_size: int = 1024,
 ) -> tuple[np.ndarray, np.ndarray]:
     """V(s_t) and V(s'_t) over a whole dataset, as two (N,) float64 arrays.
 

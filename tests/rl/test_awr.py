@@ -85,3 +85,16 @@ def test_learned_std_shrinks_and_round_trips(mixed_problem):
     other.load_state_dict(awr.state_dict())
     assert torch.equal(other.policy.log_std, awr.policy.log_std)
     np.testing.assert_array_equal(other.act(held_out), awr.act(held_out))
+
+
+def test_mlp_inference_gives_the_same_floats_as_the_module():
+    from torch import nn
+
+    from opal_pipeline.rl.nets import mlp, mlp_inference
+
+    net = mlp(5, (32, 16), 3, torch.Generator().manual_seed(0))
+    x = torch.randn(1000, 5, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(mlp_inference(net, x), net(x))
+    assert not torch.equal(mlp_inference(mlp(5, (32, 16), 3, torch.Generator().manual_seed(2)), x), net(x))
+    with pytest.raises(TypeError, match="Tanh"):
+        mlp_inference(nn.Sequential(nn.Linear(5, 2), nn.Tanh()), x)
