@@ -90,6 +90,31 @@ def evaluation(report: Report, quick: bool) -> None:
         report.add(f"eval.{name}.lockstep_vs_sync_vector", rate["lockstep"] / rate["sync_vector"])
 
 
+def _maze_env_rebuilt_each_time(maze: str):
+    """A maze eval env as it was built before the compiled model was shared: a whole
+    gymnasium-robotics PointMazeEnv (MJCF written and compiled) per env."""
+    from opal_pipeline.data.maze2d import get_maze, make_point_maze
+
+    env = make_point_maze(get_maze(maze))
+    env.close()
+    return env.model, env.data
+
+
+def maze_env_build(report: Report, quick: bool) -> None:
+    """Building the 50 eval envs of a maze evaluate stage: shared compiled model vs one each."""
+    from opal_pipeline.data.maze2d import Maze2dEvalEnv
+
+    n = 10 if quick else 50
+    Maze2dEvalEnv("umaze")  # the shared model is compiled once per process, as in a stage
+    t = interleaved({
+        "rebuilt": lambda: [_maze_env_rebuilt_each_time("umaze") for _ in range(n)],
+        "shared": lambda: [Maze2dEvalEnv("umaze") for _ in range(n)],
+    }, 3)
+    report.add("eval.maze2d-umaze.shared_model_vs_rebuilt_env", t["rebuilt"] / t["shared"],
+               f"({n} eval envs: {t['shared'] * 1e3:.1f} ms sharing one compiled MjModel, "
+               f"{t['rebuilt'] * 1e3:.0f} ms building a PointMazeEnv each as before)")
+
+
 def generation(report: Report, quick: bool) -> None:
     steps = 5000 if quick else 50000
     names = ("maze2d-umaze", "halfcheetah-random", "cartpole-balance") if not quick else ("maze2d-umaze", "cartpole-balance")
@@ -126,14 +151,21 @@ def parquet_io(report: Report, quick: bool) -> None:
             with np.load(npz) as z:
                 return {k: z[k] for k in z.files}
 
-        t = interleaved({"parquet": lambda: read_parquet(path), "npz": read_npz}, 3)
+        small = Path(tmp) / "small.parquet"
+        write_parquet(_synthetic(n // 10), small)
+        t = interleaved({"parquet": lambda: read_parquet(path), "npz": read_npz,
+                         "parquet_tenth": lambda: read_parquet(small)}, 3)
         report.add("data.parquet_read_vs_npz", t["npz"] / t["parquet"],
                    f"({n:,} transitions (obs 17, act 6): Parquet+validate {t['parquet']:.2f} s = "
                    f"{n / t['parquet'] / 1e6:.1f} M transitions/s, uncompressed .npz {t['npz']:.2f} s; "
                    f"Parquet file {path.stat().st_size / 2**20:.0f} MiB written in {t_write:.1f} s)")
+        report.add("data.parquet_read.linearity", (t["parquet_tenth"] * 10) / t["parquet"],
+                   f"(time per transition reading {n // 10:,} / reading {n:,}: {t['parquet_tenth']:.3f} s "
+                   f"vs {t['parquet']:.2f} s; 1.0 = linear)")
 
 
 def run(report: Report, quick: bool) -> None:
     evaluation(report, quick)
+    maze_env_build(report, quick)
     generation(report, quick)
     parquet_io(report, quick)

@@ -59,5 +59,22 @@ def sweep_overhead(report: Report, quick: bool) -> None:
                    f"{cpu_count()} CPUs) = {busy_ray / (wall_ray * cpu_count()):.2f})")
 
 
+def seeds_scaling(report: Report, quick: bool) -> None:
+    """Wall time of the scaled-down quickstart (policies 3,000 updates) on Ray at 1, 2 and 4
+    seeds: each seed adds 3 policies and 4 evaluations, spread over the cores."""
+    walls = {}
+    for seeds in (1, 2, 4):
+        overrides = [o for o in QUICK if not o.startswith(("seeds=", "rl.updates="))]
+        overrides += [f"seeds=[{','.join(str(k) for k in range(seeds))}]", "rl.updates=3000"]
+        walls[seeds], stages, computed = _sweep(overrides, "ray")
+        report.note(f"seeds scaling: {seeds} seed(s), {computed} stages on Ray: {walls[seeds]:.1f} s "
+                    f"(policy {stages.get('policy', 0.0):.1f} s of stage time)")
+    report.add("sweep.seeds_linearity", 4 * walls[1] / walls[4],
+               f"(4 x the 1-seed wall time / the 4-seed wall time: {4 * walls[1]:.1f} / {walls[4]:.1f} s; "
+               f"1.0 = linear in seeds, above = the cores absorb them)")
+
+
 def run(report: Report, quick: bool) -> None:
     sweep_overhead(report, quick)
+    if not quick:
+        seeds_scaling(report, quick)

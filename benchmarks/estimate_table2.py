@@ -3,14 +3,17 @@
     python benchmarks/estimate_table2.py [--workflow workflows/table2.yaml]
 
 Measures the unit cost of every stage at the workflow's sizes on small inputs (process CPU
-time, which a busy machine disturbs less than wall time), multiplies by the work the
-workflow asks for, and packs the stages on the machine's cores (Ray runs one 1-thread stage
-per core). Prints the per-stage table, the total, and what would fit in 12 hours.
+time, which a busy machine disturbs less than wall time), slows the policies by what one
+trainer per core loses to its neighbours (measured: trainers run at once), multiplies by the
+work the workflow asks for, and packs the stages on the machine's cores (Ray runs one 1-thread stage
+per core; equal policies run in rounds of one per core). Prints the per-stage table, the total, and what would fit in 12 hours.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,6 +45,16 @@ def cpu_time(fn, repeats: int = 3) -> float:
     return best
 
 
+def concurrent_rate(name: str, obs_dim: int, act_dim: int, batch_size: int, copies: int) -> float:
+    """Mean updates per CPU-second of `copies` 1-thread trainers running at once, one process
+    each, as Ray runs policies side by side: they share the caches and the memory bus."""
+    cmd = [sys.executable, "-m", "opal_pipeline.rl.benchmark", name, "--seconds", "8", "--obs-dim",
+           str(obs_dim), "--act-dim", str(act_dim), "--batch-size", str(batch_size)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, cwd=ROOT) for _ in range(copies)]
+    rates = [float(proc.communicate()[0].split()[1]) for proc in procs]
+    return sum(rates) / len(rates)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workflow", default=str(ROOT / "workflows" / "table2.yaml"))
@@ -51,6 +64,7 @@ def main() -> None:
     sweep = load_sweep(args.workflow)
     print(f"load average {loadavg()}, {cpu_count()} CPUs; workflow {args.workflow}")
     stages: dict[str, float] = {}  # core-seconds per stage kind, whole sweep
+    policy_jobs: list[tuple[int, float]] = []  # (policies, seconds each) per task
     for task_name in sweep.tasks:
         task = get_task(task_name)
         s = sweep.settings[task_name]
@@ -112,8 +126,10 @@ def main() -> None:
         prepare = cpu_time(lambda: algo.prepare(data), 2) / m * n
         period = int(getattr(algo, "refresh_period", 0))
         refreshes = 1 + (s.rl.updates - 1) // period if period else 1
-        per_policy = s.rl.updates / rate + refreshes * prepare
+        side_by_side = concurrent_rate(algo_name, obs_dim, act_dim, s.rl.batch_size, cpu_count()) / rate
+        per_policy = (s.rl.updates / rate + refreshes * prepare) / side_by_side
         stages["policy"] = stages.get("policy", 0) + policies * per_policy
+        policy_jobs.append((policies, per_policy))
 
         # evaluate: lockstep rollouts incl. building the envs
         episodes, max_steps = s.evaluation.episodes, s.evaluation.max_steps or task.episode_steps
@@ -123,8 +139,9 @@ def main() -> None:
         per_eval = (time.perf_counter() - t0) / 5 * episodes
         stages["evaluate"] = stages.get("evaluate", 0) + (policies + 1) * per_eval
         print(f"{task_name}: {n:,} transitions; {policies} policies x {s.rl.updates:,} {algo_name} updates "
-              f"({rate:.0f} updates/s, {refreshes} refreshes of {prepare:.1f} s = "
-              f"{refreshes * prepare / per_policy:.0%} of a policy's {per_policy / 3600:.2f} h); "
+              f"({rate:.0f} updates/s alone, x{side_by_side:.2f} with {cpu_count()} side by side; "
+              f"{refreshes} refreshes of {prepare:.1f} s = "
+              f"{refreshes * prepare / (per_policy * side_by_side):.0%} of a policy's {per_policy / 3600:.2f} h); "
               f"ensemble {1 / ens_state:,.0f} states/s x {s.reward.ensemble_size} members, "
               f"dropout {1 / drop_snip:,.0f} snippets/s scored")
     total = sum(stages.values())
@@ -132,16 +149,24 @@ def main() -> None:
     print("\n| stage | core-hours |\n|---|---|")
     for k, v in stages.items():
         print(f"| {k} | {v / 3600:.2f} |")
-    wall = total / cores
-    print(f"| total | {total / 3600:.2f} (about {wall / 3600:.1f} h on {cores} cores, perfectly packed) |")
+    # Policies are equal, long, 1-core jobs: P of them on C cores take ceil(P / C) rounds
+    # (21 policies on 2 cores: 11 rounds, not 10.5); everything else packs around them.
+    fixed = total - stages["policy"]
+    rounds_wall = sum(math.ceil(count / cores) * each for count, each in policy_jobs)
+    wall = max(total / cores, rounds_wall + fixed / cores)
+    print(f"| total | {total / 3600:.2f} (about {wall / 3600:.1f} h on {cores} cores: "
+          f"{sum(c for c, _ in policy_jobs)} policies in rounds of {cores}) |")
     fits = wall <= args.hours * 3600
     print(f"\nfits in {args.hours:g} h: {'yes' if fits else 'no'}")
     if not fits:
-        fixed = total - stages["policy"]
-        room = args.hours * 3600 * cores - fixed
+        scale = max(args.hours * 3600 - fixed / cores, 0) / rounds_wall
         print(f"the policy stage is {stages['policy'] / total:.0%} of the work; with everything else as is, "
-              f"the RL budget that fits is {max(room, 0) / stages['policy']:.2f} x the workflow's "
-              f"(rl.updates {int(s.rl.updates * max(room, 0) / stages['policy']):,} at the same refresh period)")
+              f"the RL budget that fits is {scale:.2f} x the workflow's "
+              f"(rl.updates {int(s.rl.updates * scale):,} at the same refresh period)")
+        for seeds in range(len(sweep.seeds) - 1, 0, -1):
+            fewer = sum(math.ceil(count * seeds / len(sweep.seeds) / cores) * each for count, each in policy_jobs)
+            hours = (fewer + fixed * seeds / len(sweep.seeds) / cores) / 3600
+            print(f"with {seeds} seed(s) instead of {len(sweep.seeds)}: about {hours:.1f} h")
 
 
 if __name__ == "__main__":

@@ -63,6 +63,9 @@ FLOORS: dict[str, float] = {
     "reward.forward_per_member_vs_batched.t2": 0.85,  # measured 1.59  # measured 1.25-1.31: guards the change itself
     "sweep.stage_share_serial": 0.75,
     "sweep.ray_vs_serial": 0.8,
+    "sweep.seeds_linearity": 0.5,
+    "eval.maze2d-umaze.shared_model_vs_rebuilt_env": 5.0,  # measured ~100+: guards the change itself
+    "data.parquet_read.linearity": 0.4,
 }
 
 GROUPS = ("reward", "rl", "env_data", "sweep")
