@@ -99,7 +99,7 @@ class EnsembleMLP(nn.Module):
                 return (x * w.transpose(1, 2)).sum(dim=-1, keepdim=True) + b
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm's backward does not need its output
         return x
 
 

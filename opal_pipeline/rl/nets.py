@@ -40,7 +40,7 @@ def mlp(
     layers: list[nn.Module] = []
     width = in_dim
     for size in hidden_sizes:
-        layers += [linear(width, size, generator), nn.ReLU()]
+        layers += [linear(width, size, generator), nn.ReLU(inplace=True)]  # same floats, no copy
         width = size
     layers.append(linear(width, out_dim, generator, scale=output_scale))
     return nn.Sequential(*layers)
