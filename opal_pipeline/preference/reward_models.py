@@ -45,10 +45,10 @@ Inference (``predict_rewards``) always runs per member, in chunks of ``chunk_sta
 
 
 class EnsembleRewardNet(nn.Module):
-    """M independent MLPs r_m(s) evaluated as one batched matmul per layer.
+    """M independent MLPs r_m(s) with stacked weights (M, in, out): one GEMM per member and layer
+    for inference and large training batches, one batched matmul per layer for small ones.
 
-    Weights are stacked (M, in, out); each member is initialised from its own seed, as in
-    the paper (different seeds suffice for a diverse ensemble). Inputs are standardised
+    Each member is initialised from its own seed, as in the paper (different seeds suffice for a diverse ensemble). Inputs are standardised
     with the dataset's observation mean and std (buffers, saved with the weights).
     """
 
