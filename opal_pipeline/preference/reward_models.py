@@ -48,8 +48,9 @@ class EnsembleRewardNet(nn.Module):
     """M independent MLPs r_m(s) with stacked weights (M, in, out): one GEMM per member and layer
     for inference and large training batches, one batched matmul per layer for small ones.
 
-    Each member is initialised from its own seed, as in the paper (different seeds suffice for a diverse ensemble). Inputs are standardised
-    with the dataset's observation mean and std (buffers, saved with the weights).
+    Each member is initialised from its own seed, as in the paper (different seeds suffice
+    for a diverse ensemble). Inputs are standardised with the dataset's observation mean and
+    std (buffers, saved with the weights).
     """
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, seed: int,
