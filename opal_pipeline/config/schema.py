@@ -121,6 +121,8 @@ class RLConfig:
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of one policy seed")
     device: str = doc_field("auto", "where policies train: cpu, cuda, or auto (cuda if one is available)")
     batched_policies: bool = doc_field(True, "train a task's policies that share data and networks as one stacked model")
+    group_size: int | None = doc_field(None, "most policies in one stacked group; null = split a task's policies "
+                                             "into one group per free core (CPUs / rl.threads) so no core idles")
     params: dict[str, Any] = doc_field({}, "per-algorithm settings, e.g. {awr: {temperature: 1.0}}")
 
     def check(self, where: Where) -> None:
@@ -131,6 +133,8 @@ class RLConfig:
                               f"expected true, false or auto")
         if self.replay_buffer is not None:
             _positive(where, replay_buffer=self.replay_buffer)
+        if self.group_size is not None:
+            _positive(where, group_size=self.group_size)
         _one_of(where.child("device"), self.device, RL_DEVICES)
 
 

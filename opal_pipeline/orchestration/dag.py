@@ -21,7 +21,7 @@ from opal_pipeline.store.keys import derive_seed, file_sha256, stage_key
 @dataclass(frozen=True)
 class Node:
     """One stage run: its params and its inputs (role -> upstream key) fix its key.
-    `options`: how it runs, never hashed (policy: `device`, `batched`; see orchestration/groups)."""
+    `options`: how it runs, never hashed (policy: `device`, `batched`, `group_size`; see orchestration/groups)."""
 
     stage: str
     params: dict[str, Any]
@@ -166,7 +166,8 @@ def build_dag(sweep: SweepConfig) -> Dag:
                          "replay_buffer": rl.replay_buffer, "log_every": rl.log_every, "reward_source": reward_source,
                          "seed": seed}
         policy = dag.add("policy", policy_params, policy_inputs, rl.threads, experiment.name,
-                         options={"device": rl.device, "batched": rl.batched_policies})
+                         options={"device": rl.device, "batched": rl.batched_policies,
+                                  "group_size": rl.group_size})
         cell.nodes["policy"] = policy
         cell.nodes["evaluate"] = dag.add("evaluate", eval_params, {"policy": policy}, 1, experiment.name)
         dag.cells.append(cell)

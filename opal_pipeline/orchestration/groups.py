@@ -20,6 +20,7 @@ the rest.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Iterator
@@ -61,7 +62,8 @@ def group_signature(node: Node) -> str | None:
     if node.stage != "policy" or not node.options.get("batched") or node.params["algorithm"] not in STACKABLE:
         return None
     shared = {k: v for k, v in node.params.items() if k not in MEMBER_PARAMS}
-    return stage_key("policy-group", 1, {**shared, "device": node.options.get("device"), "threads": node.threads},
+    return stage_key("policy-group", 1, {**shared, "device": node.options.get("device"), "threads": node.threads,
+                                         "group_size": node.options.get("group_size")},
                      {"dataset": node.inputs["dataset"]})
 
 
@@ -71,6 +73,29 @@ def unstackable_notices(dag: Dag) -> list[str]:
                     and n.options.get("batched") and n.params["algorithm"] not in STACKABLE})
     return [f"rl.batched_policies: '{name}' cannot be stacked (stackable: {', '.join(sorted(STACKABLE))}); "
             f"its policies train one at a time" for name in names]
+
+
+def split_group(members: list[Node], threads: int, cpus: int) -> list[list[Node]]:
+    """`members` (one signature's ready nodes, in DAG order) cut into consecutive parts of equal
+    size (within one) that each train as one stacked model on `threads` threads.
+
+    Their `rl.group_size` caps a part; unset, the parts are as many as the cores hold at once
+    (cpus // threads), so a task's 21 policies on 2 cores train as two groups of 11 and 10,
+    side by side. On one core a group of P costs about P x 0.25 ms + 0.6 ms per AWR step at
+    [128, 64] (benchmarks/README.md), so two half groups on two cores beat one group on two
+    threads, whose per-layer barriers cost more than its GEMMs save. A member's floats depend
+    on its part's size only in the last bits (about 1e-6 after 3,000 steps), as on thread
+    counts; the manifest's `group` records the members it trained with."""
+    size = members[0].options.get("group_size")
+    parts = max(1, cpus // max(threads, 1)) if size is None else math.ceil(len(members) / size)
+    parts = min(parts, len(members))
+    base, extra = divmod(len(members), parts)
+    out, start = [], 0
+    for i in range(parts):
+        stop = start + base + (i < extra)
+        out.append(members[start:stop])
+        start = stop
+    return out
 
 
 class GroupPlanner:

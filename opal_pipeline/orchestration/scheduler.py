@@ -15,7 +15,7 @@ from typing import Callable
 from opal_pipeline.orchestration.dag import Dag, Node
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.orchestration.executors import Executor
-from opal_pipeline.orchestration.groups import GroupPlanner, PolicyGroup
+from opal_pipeline.orchestration.groups import GroupPlanner, PolicyGroup, split_group
 from opal_pipeline.stages.base import METRICS_FILE, StageOutput
 from opal_pipeline.store.artifact_store import ArtifactStore
 
@@ -94,11 +94,12 @@ class Scheduler:
             released = True
             for member in members:
                 self.on_submit(member)
-            if len(members) == 1:
-                runner.submit(members[0])
-            else:
-                # rl.threads, as each member would have alone: the floats must not depend on which
-                # executor ran the group (serial vs Ray, a 1-CPU node or a 16-CPU one)
-                threads = min(max(m.threads for m in members), runner.max_threads())
-                runner.submit_group(PolicyGroup(tuple(members), threads))
+            # rl.threads, as each member would have alone: the floats must not depend on which
+            # executor ran the group (serial vs Ray, a 1-CPU node or a 16-CPU one)
+            threads = min(max(m.threads for m in members), runner.max_threads())
+            for part in split_group(members, threads, runner.max_threads()):
+                if len(part) == 1:
+                    runner.submit(part[0])
+                else:
+                    runner.submit_group(PolicyGroup(tuple(part), threads))
         return released

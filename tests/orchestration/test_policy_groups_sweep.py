@@ -14,7 +14,8 @@ from opal_pipeline.stages import policy_group
 
 pytestmark = pytest.mark.slow
 
-MIXED = ["methods=[random]", "baselines=[gt, zero, avg]"]  # 4 policies: one learned reward, three variants
+# 4 policies: one learned reward, three variants; one group whatever the machine's cores
+MIXED = ["methods=[random]", "baselines=[gt, zero, avg]", "rl.group_size=8"]
 
 
 def policy_manifests(store):
@@ -79,7 +80,7 @@ def test_group_failing_half_way_keeps_the_published_and_resume_trains_the_rest(t
 def test_killed_group_worker_is_retried_and_matches_a_clean_run(tiny_workflow, tmp_path, monkeypatch):
     clean, faulty, markers = tmp_path / "clean", tmp_path / "faulty", tmp_path / "markers"
     markers.mkdir()
-    overrides = ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]"]
+    overrides = ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]", "rl.group_size=6"]
     assert run_sweep(load_sweep(tiny_workflow, overrides), str(clean), executor="serial", printer=lambda *a: None).ok
     monkeypatch.setenv(FAULT_ENV, f"policy@write:{markers}")  # SIGKILL after the first member's files
     result = run_sweep(load_sweep(tiny_workflow, overrides), str(faulty), executor="ray", printer=lambda *a: None)
@@ -87,6 +88,14 @@ def test_killed_group_worker_is_retried_and_matches_a_clean_run(tiny_workflow, t
     assert result.ok, {k: o.error for k, o in result.outcomes.items() if o.error}
     assert all(m["group"]["members"] == 6 for m in policy_manifests(faulty).values())
     assert artifact_hashes(faulty) == artifact_hashes(clean)
+
+
+def test_unset_group_size_gives_one_group_per_core(tiny_workflow, store, monkeypatch):
+    from opal_pipeline.orchestration.executors import SerialExecutor
+    monkeypatch.setattr(SerialExecutor, "max_threads", lambda self: 2)
+    sweep = load_sweep(tiny_workflow, ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]", "rl.updates=20"])
+    assert run_sweep(sweep, str(store), executor="serial", printer=lambda *a: None, until="policy").ok
+    assert sorted(m["group"]["members"] for m in policy_manifests(store).values()) == [3] * 6
 
 
 def test_unstackable_algorithm_trains_one_at_a_time_with_a_notice(tiny_workflow, store):
