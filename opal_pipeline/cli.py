@@ -218,19 +218,25 @@ def status(
     store: str = STORE_URI_OPTION,
     set_: Optional[List[str]] = SET_OPTION,
 ) -> None:
-    """Show which stages of a workflow are done (in the store) and which are missing."""
+    """Show which stages of a workflow are done (in the store) and which are missing; a done
+    stage made by other code than this checkout's says which (it is still reused: its key matches)."""
     from opal_pipeline.orchestration.dag import build_dag
     from opal_pipeline.store.artifact_store import ArtifactStore
+    from opal_pipeline.store.provenance import older_than_this
 
     config = _load(workflow, set_)
     dag = build_dag(config)
     artifacts = ArtifactStore(store)
-    done = 0
+    done = older = 0
     for node in dag.nodes.values():
-        present = artifacts.exists(node.stage, node.key)
-        done += present
-        typer.echo(f"{'done   ' if present else 'missing'} {node.stage:<10} {node.label:<48} {node.key[:12]}")
-    typer.echo(f"\n{done}/{len(dag.nodes)} stages done")
+        found = artifacts.open(node.stage, node.key, verify=False, files=["manifest.json"])
+        done += found is not None
+        made = older_than_this(found.manifest.get("made_by")) if found is not None else None
+        older += made is not None
+        typer.echo(f"{'done   ' if found else 'missing'} {node.stage:<10} {node.label:<48} {node.key[:12]}"
+                   + (f"  ({made})" if made else ""))
+    typer.echo(f"\n{done}/{len(dag.nodes)} stages done"
+               + (f"; {older} made by other code than this checkout's (reused all the same)" if older else ""))
     _print_failures(artifacts, {n.key for n in dag.nodes.values() if not artifacts.exists(n.stage, n.key)})
 
 

@@ -36,12 +36,14 @@ def export(
                                                      "(default: protocol, data size, updates, buffer)"),
     command: Optional[str] = typer.Option(None, help="the command that ran the sweep (recorded as provenance)"),
     wall_time: Optional[float] = typer.Option(None, "--wall-time", help="the sweep's wall time in seconds"),
+    commit: Optional[str] = typer.Option(None, help="the commit that ran the sweep, for artifacts whose manifests "
+                                                    "do not record one (default: this checkout's)"),
 ) -> None:
     """Write the finished cells of a sweep as `<data>/<part>.csv` (+ `.meta.json`)."""
     from opal_pipeline.reporting.collect import collect
     from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri
-    from opal_pipeline.reporting.results_data import (ResultsDataError, cpu_model, git_commit,
-                                                      rows_from_results, write_part)
+    from opal_pipeline.reporting.results_data import ResultsDataError, cpu_model, rows_from_results, write_part
+    from opal_pipeline.store.provenance import commit_label
 
     if not (store / "artifacts").is_dir():
         _fail(f"{store}: no artifact store here (run `opal-pipe sweep` first, or pass --store)")
@@ -50,15 +52,16 @@ def export(
     except ConfigError as err:
         _fail(str(err))
     results = collect(sweep, store)
-    commit, cpu = git_commit(), cpu_model()
-    rows = rows_from_results(results, part, variant, commit, cpu)
+    cpu = cpu_model()
+    rows = rows_from_results(results, part, variant, commit or commit_label(), cpu)
     try:
         path = write_part(rows, data, part)
     except ResultsDataError as err:
         _fail(str(err))
     compute = sum(float(a.manifest.get("wall_s", 0.0)) for a in _distinct_artifacts(results))
     meta = {"part": part, "workflow": target, "overrides": set_ or [], "command": command or "not recorded",
-            "wall_time_s": wall_time, "compute_time_s": compute, "cpu": cpu, "commit": commit,
+            "wall_time_s": wall_time, "compute_time_s": compute, "cpu": cpu,
+            "commit": ", ".join(sorted({row.commit for row in rows})) or commit or commit_label(),
             "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "status": "complete" if results.complete else f"partial: {len(results.incomplete())} cells missing",
             "cells": len(rows)}

@@ -41,7 +41,7 @@ def test_sweep_then_status(tmp_path):
     assert result.exit_code == 0, result.output
     assert "| maze2d-umaze (awr) |" in result.output and "16 computed" in result.output
     status = runner.invoke(app, ["status", str(ROOT / "workflows/tiny.yaml"), "--store", str(store)])
-    assert "16/16 stages done" in status.output
+    assert "16/16 stages done" in status.output and "other code" not in status.output
 
 
 @pytest.mark.slow

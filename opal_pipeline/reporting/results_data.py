@@ -19,13 +19,13 @@ import io
 import math
 import os
 import platform
-import subprocess
 import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from opal_pipeline.reporting.collect import CellResult, SweepResults
+from opal_pipeline.store.provenance import commit_label
 
 
 @dataclass(frozen=True)
@@ -78,16 +78,12 @@ def cpu_model() -> str:
     return f"{platform.processor() or platform.machine()} x{os.cpu_count()}"
 
 
-def git_commit(folder: Path | str = ".") -> str:
-    """The checkout's commit, with '+dirty' when tracked files differ from it; 'unknown' outside git."""
-    try:
-        head = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(folder), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
+def made_at(cell: CellResult, fallback: str) -> str:
+    """The commit that trained the cell's policy (its manifest's `made_by`), else `fallback`
+    (artifacts made before manifests recorded it)."""
+    art = cell.artifacts.get("policy")
+    recorded = (art.manifest.get("made_by") or {}).get("commit") if art is not None else None
+    return recorded or fallback
 
 
 def default_variant(results: SweepResults, task: str) -> str:
@@ -118,8 +114,9 @@ def _queries(cell: CellResult) -> int:
 
 def rows_from_results(results: SweepResults, part: str, variant: str | None = None,
                       commit: str | None = None, cpu: str | None = None) -> list[ResultRow]:
-    """One row per evaluated cell of `results` (cells that did not finish are left out)."""
-    commit = commit or git_commit()
+    """One row per evaluated cell of `results` (cells that did not finish are left out); each
+    row's commit is its policy's recorded one, else `commit` (default: this checkout's)."""
+    commit = commit or commit_label()
     cpu = cpu or cpu_model()
     rows = []
     for cell in results.cells:
@@ -138,7 +135,7 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             rl_updates=s.rl.updates, replay_buffer="" if buffer is None else str(buffer),
             protocol=str(getattr(results.sweep, "protocol", "opal")),
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),
-            dataset_key=cell.cell.nodes.get("dataset", ""), commit=commit, cpu=cpu))
+            dataset_key=cell.cell.nodes.get("dataset", ""), commit=made_at(cell, commit), cpu=cpu))
     return rows
 
 

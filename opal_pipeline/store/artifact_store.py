@@ -31,6 +31,7 @@ from typing import Any, Iterator
 
 from opal_pipeline.store.filesystems import RemoteFiles, default_cache_dir, fetch_verified, is_uri
 from opal_pipeline.store.keys import file_sha256
+from opal_pipeline.store.provenance import made_by
 
 MANIFEST = "manifest.json"
 
@@ -197,7 +198,7 @@ class ArtifactStore:
                 _fsync_path(path)
                 name = path.relative_to(tmp).as_posix()
                 files[name] = {"sha256": file_sha256(path), "bytes": path.stat().st_size}
-            full = {**manifest, "key": key, "stage": stage, "files": files}
+            full = {"made_by": made_by(), **manifest, "key": key, "stage": stage, "files": files}
             manifest_tmp = tmp / (MANIFEST + ".part")
             manifest_tmp.write_text(json.dumps(full, indent=1, sort_keys=True))
             _fsync_path(manifest_tmp)
@@ -231,7 +232,7 @@ class ArtifactStore:
             prefix = self.remote.new_blob_prefix(stage, key)
             for name in files:
                 self.remote.upload(tmp / name, prefix, name)
-            full = {**manifest, "key": key, "stage": stage, "files": files, "blobs": prefix}
+            full = {"made_by": made_by(), **manifest, "key": key, "stage": stage, "files": files, "blobs": prefix}
             text = json.dumps(full, indent=1, sort_keys=True)
             if not self.remote.publish_manifest(stage, key, text):
                 self.remote.delete_prefix(prefix)  # another worker published this key first

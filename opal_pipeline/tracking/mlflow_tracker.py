@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from opal_pipeline.tracking.base import Points, Series, flatten
-from opal_pipeline.tracking.provenance import git_commit, package_version, user
+from opal_pipeline.store.provenance import git_commit, package_version, user
 
 BATCH = 1000  # MLflow's limit of metrics per log_batch call
 DIGEST_CHARS = 36  # MLflow's dataset digest column holds 36 characters; a stage key has 64

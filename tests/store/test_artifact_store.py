@@ -40,3 +40,16 @@ def test_tampered_artifact_is_quarantined(store):
     assert s.open("stage", "k3") is None
     assert not s.exists("stage", "k3")
     assert len(list((store / "quarantine").iterdir())) == 1
+
+
+def test_manifest_records_the_code_that_made_it_and_status_notices_other_code(store):
+    from opal_pipeline.store import provenance
+
+    s = ArtifactStore(store)
+    with s.publishing("stage", "k9", {"params": {}}) as out:
+        (out / "a.txt").write_text("x")
+    made = s.open("stage", "k9").manifest["made_by"]
+    assert made == provenance.made_by() and made["version"] and made["commit"]
+    assert provenance.older_than_this(made) is None
+    assert provenance.older_than_this({"version": "0.0.1", "commit": "0" * 40}) == "made by 0.0.1 at 000000000000"
+    assert "older" in provenance.older_than_this(None)  # manifests from before made_by
