@@ -340,6 +340,8 @@ def load_sweep(path: Path | str, overrides: list[str] | tuple[str, ...] = ()) ->
     return sweep_from_mapping(data, Path(path), overrides, lines)
 
 
+# About 70 lines: one validation pass in the order the errors should come (keys, tasks, methods,
+# sections, overrides), each step a call; splitting it would scatter that order over helpers.
 def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | tuple[str, ...] = (),
                        lines: dict[tuple[str, ...], int] | None = None) -> SweepConfig:
     """Validate a workflow given as a mapping; `path` names it in errors and anchors relative paths."""

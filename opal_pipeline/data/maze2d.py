@@ -196,6 +196,8 @@ def _physics_step(model: Any, data: Any, action: np.ndarray) -> None:
     mujoco.mj_step(model, data)
 
 
+# Longer than 60 lines on purpose: D4RL's maze2d generator loop ported rule for rule, in its order,
+# so a reader can hold it against scripts/generation/generate_maze2d_datasets.py (a test replays it).
 def generate_maze2d(
     maze: str | MazeSpec,
     n_steps: int,

@@ -136,6 +136,8 @@ def generate_locomotion_random(task: str, steps: int, seed: int) -> TransitionDa
         env.close()
 
 
+# Longer than 60 lines on purpose: one pass of the vectorised rollout loop, kept whole so it reads
+# against the D4RL recipe it ports step by step (tests/data replay it against that loop).
 def _generate(env: Any, spec: LocomotionSpec, steps: int, seed: int) -> TransitionDataset:
     model, data = env.model, env.data
     physics = _Physics(env)
