@@ -59,7 +59,7 @@ class StageName(str, Enum):
 
 def _version(value: bool) -> None:
     if value:
-        from opal_pipeline.tracking.provenance import package_version
+        from opal_pipeline.store.provenance import package_version
 
         typer.echo(f"opal-pipe {package_version()}")
         raise typer.Exit()

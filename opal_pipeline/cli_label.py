@@ -213,7 +213,7 @@ def _label_offline(sweep, store: Path, extra: int, port: int, open_browser: bool
         dataset = artifacts.open(ROLE_STAGE["dataset"], node.inputs["dataset"])
         pool_artifact = artifacts.open(ROLE_STAGE["pool"], node.inputs["pool"])
         pool = QueryPool.read(pool_artifact.path)
-        first = initial_queries(pool, int(node.params["initial_pairs"]), node.seed)
+        first = initial_queries(pool, int(node.params.initial_pairs), node.seed)
         jobs.append((node, str(dataset.file(DATASET_FILE)), first + extra_queries(pool, first, extra)))
 
     service = _service(sweep, artifacts.root, port)
@@ -257,14 +257,14 @@ def export_rows(sweep, store: Path, stage_filter: str | None = None) -> list[dic
     return rows
 
 
-def _labelled_by(params: dict) -> str:
-    """Who gave a reward stage's labels, as the export names them."""
-    if params["labeler"] == "human":
-        return f"majority({','.join(params['learn_from'])})" if params.get("learn_from") else params["annotator"]
-    noise = params.get("oracle") or {}
+def _labelled_by(params) -> str:
+    """Who gave a reward stage's labels (its RewardParams), as the export names them."""
+    if params.labeler == "human":
+        return f"majority({','.join(params.learn_from)})" if params.learn_from else params.annotator
+    noise = params.oracle or {}
     defaults = {"beta": None, "mistake": 0.0, "skip": None, "equal": 0.0, "gamma": 1.0}
     changed = [f"{k}={v}" for k, v in noise.items() if k in defaults and v != defaults[k]]
-    return f"oracle({','.join(changed)})" if changed else params["labeler"]
+    return f"oracle({','.join(changed)})" if changed else params.labeler
 
 
 def _audit_row(node, r: dict, length: int, dataset_sha: str, answers) -> dict:
@@ -279,10 +279,10 @@ def _audit_row(node, r: dict, length: int, dataset_sha: str, answers) -> dict:
            "right_start": r["right_start"], "length": length, "label": label, "annotator": _labelled_by(p),
            "answered_at": None, "shown_left_start": r["left_start"], "shown_right_start": r["right_start"],
            "response_s": None}
-    if answers is None or p["labeler"] != "human" or p.get("learn_from"):
+    if answers is None or p.labeler != "human" or p.learn_from:
         return row
-    saved = answers.get(pair_hash(dataset_sha, r["left_start"], r["right_start"], length), p["annotator"],
-                        p["instruction"])
+    saved = answers.get(pair_hash(dataset_sha, r["left_start"], r["right_start"], length), p.annotator,
+                        p.instruction)
     if saved is not None:
         shown = (saved.right_start, saved.left_start) if saved.swapped else (saved.left_start, saved.right_start)
         row.update(answered_at=saved.answered_at, response_s=saved.response_s, shown_left_start=shown[0],
@@ -296,8 +296,8 @@ def _snippet_length(artifacts, node) -> int:
     from opal_pipeline.data.labels_file import read_labels
     from opal_pipeline.orchestration.execute import ROLE_STAGE
 
-    if node.unhashed.get("labels_path"):
-        return read_labels(node.unhashed["labels_path"], node.params["labels"]["annotator"]).length
+    if node.params.labels_path:
+        return read_labels(node.params.labels_path, node.params.labels["annotator"]).length
     return QueryPool.read(artifacts.open(ROLE_STAGE["pool"], node.inputs["pool"]).path).length
 
 

@@ -139,7 +139,8 @@ def _compute(store: ArtifactStore, node: Node, labeler_for, progress) -> NodeOut
     stage = STAGES[node.stage]
     torch.set_num_threads(node.threads)
     start = time.perf_counter()
-    manifest = {"params": node.params, "inputs": node.inputs, "version": stage.version, "label": node.label}
+    manifest = {"params": node.params.key_fields(), "inputs": node.inputs, "version": stage.version,
+                "label": node.label}
     reporter = StageReporter(node.key, progress)
     reporter.start()
     try:
@@ -147,7 +148,7 @@ def _compute(store: ArtifactStore, node: Node, labeler_for, progress) -> NodeOut
         if device != "cpu":  # not part of the key; CPU manifests stay as they were
             manifest["device"] = device
         with store.publishing(node.stage, node.key, manifest) as out:
-            ctx = StageContext(params={**node.params, **node.unhashed}, inputs=inputs, out=out, seed=node.seed,
+            ctx = StageContext(params=node.params, inputs=inputs, out=out, seed=node.seed,
                                threads=node.threads, labeler_for=labeler_for, progress=reporter.progress,
                                log_metrics=reporter.metrics, device=device)
             maybe_crash(node.stage, "start")

@@ -59,9 +59,10 @@ class PolicyGroup:
 
 def group_signature(node: Node) -> str | None:
     """Nodes with equal signatures may train as one stacked model; None: this one trains alone."""
-    if node.stage != "policy" or not node.options.get("batched") or node.params["algorithm"] not in STACKABLE:
+    if node.stage != "policy" or not node.options.get("batched") or node.params.algorithm not in STACKABLE:
         return None
-    shared = {k: v for k, v in node.params.items() if k not in MEMBER_PARAMS}
+    shared = {k: v for k, v in node.params.key_fields().items() if k not in MEMBER_PARAMS}
+    shared["log_every"] = node.params.log_every  # one stacked run logs at one interval
     return stage_key("policy-group", 1, {**shared, "device": node.options.get("device"), "threads": node.threads,
                                          "group_size": node.options.get("group_size")},
                      {"dataset": node.inputs["dataset"]})
@@ -69,8 +70,8 @@ def group_signature(node: Node) -> str | None:
 
 def unstackable_notices(dag: Dag) -> list[str]:
     """One line per algorithm asked to batch that cannot be stacked (it trains one at a time)."""
-    names = sorted({n.params["algorithm"] for n in dag.nodes.values() if n.stage == "policy"
-                    and n.options.get("batched") and n.params["algorithm"] not in STACKABLE})
+    names = sorted({n.params.algorithm for n in dag.nodes.values() if n.stage == "policy"
+                    and n.options.get("batched") and n.params.algorithm not in STACKABLE})
     return [f"rl.batched_policies: '{name}' cannot be stacked (stackable: {', '.join(sorted(STACKABLE))}); "
             f"its policies train one at a time" for name in names]
 
@@ -203,7 +204,7 @@ def _train_nodes(store: ArtifactStore, group: PolicyGroup, nodes: list[Node],
 
     def publish(member: GroupMember, data, result, share: float, trained_with: int) -> None:
         node = by_key[member.key]
-        manifest = {"params": node.params, "inputs": node.inputs, "version": version, "label": node.label,
+        manifest = {"params": node.params.key_fields(), "inputs": node.inputs, "version": version, "label": node.label,
                     "wall_s": share, "group": {"members": len(nodes), "trained_with": trained_with,
                                                "threads": group.threads}}
         if device != "cpu":

@@ -94,19 +94,18 @@ class LabelerProxy:
         return self.call(self.dataset_path, list(queries), self.context)
 
 
-def query_context(params: dict[str, Any]) -> dict[str, Any]:
-    """What a person sees about the reward stage asking: its name and how many queries it asks."""
-    context: dict[str, Any] = {"method": params.get("method", ""), "seed": params.get("seed")}
-    if params.get("oracle"):
-        context["oracle"] = dict(params["oracle"])
-    context["stage"] = f"{params.get('method', 'reward')}/seed{params.get('seed')}"
-    if "initial_pairs" in params and "rounds" in params:
-        per_round = int(params.get("queries_per_round", 1))
-        context["total"] = int(params["initial_pairs"]) + int(params["rounds"]) * per_round
+def query_context(params: Any) -> dict[str, Any]:
+    """What a person sees about the reward stage asking (its RewardParams): its name and how
+    many queries it asks."""
+    context: dict[str, Any] = {"method": params.method, "seed": params.seed}
+    if params.oracle:
+        context["oracle"] = dict(params.oracle)
+    context["stage"] = f"{params.method}/seed{params.seed}"
+    context["total"] = int(params.initial_pairs) + int(params.rounds) * int(params.queries_per_round)
     return context
 
 
-def proxy_factory(call: LabelCall) -> Callable[[Path, dict[str, Any]], Labeler]:
+def proxy_factory(call: LabelCall) -> Callable[[Path, Any], Labeler]:
     """labeler_for(dataset_path, params) for StageContext."""
     return lambda dataset_path, params: LabelerProxy(call, dataset_path, query_context(params))
 

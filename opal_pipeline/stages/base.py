@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from opal_pipeline.preference.labelers import Labeler
+from opal_pipeline.stages.params import StageParams
 from opal_pipeline.store.artifact_store import Artifact
 
 METRICS_FILE = "metrics.json"
@@ -32,7 +33,7 @@ def is_out_of_memory(err: BaseException) -> bool:
 
 @dataclass(frozen=True)
 class StageContext:
-    """params: the resolved params the key hashes; inputs: role -> upstream artifact;
+    """params: the stage's typed params (its StageDef's `params` class); inputs: role -> upstream artifact;
     out: an empty folder to write into; seed: derived from the params; threads: torch
     threads this stage may use; labeler_for: dataset file -> labeler (reward stage only);
     device: "cpu" or "cuda", the latter only for a stage declared `gpu` running where a GPU
@@ -43,12 +44,12 @@ class StageContext:
     tracker at once; the same points in the returned StageOutput are not logged twice).
     Both are cheap to call often: the orchestrator throttles them."""
 
-    params: dict[str, Any]
+    params: Any
     inputs: dict[str, Artifact]
     out: Path
     seed: int
     threads: int = 1
-    labeler_for: Callable[[Path, dict[str, Any]], Labeler] | None = None
+    labeler_for: Callable[[Path, Any], Labeler] | None = None
     progress: Callable[..., None] = lambda done, total, unit="", note="": None
     log_metrics: Callable[[int, dict[str, float]], None] = lambda step, values: None
     device: str = "cpu"
@@ -121,13 +122,15 @@ def write_left_out(folder: Path, reasons: dict[str, str]) -> None:
 
 @dataclass(frozen=True)
 class StageDef:
-    """A stage's name, its behaviour version (bump it when outputs change), its function,
-    and what it needs to be placed: `memory_mb`, an estimate of its peak memory that Ray
-    reserves (a scheduling hint, not a limit; CPUs are the node's threads), and `gpu`, whether
-    it uses a GPU where the cluster has one (it runs on the CPU otherwise)."""
+    """A stage's name, its behaviour version (bump it when outputs change), its function, the
+    class of its typed params (stages/params.py: what its key hashes), and what it needs to be
+    placed: `memory_mb`, an estimate of its peak memory that Ray reserves (a scheduling hint,
+    not a limit; CPUs are the node's threads), and `gpu`, whether it uses a GPU where the
+    cluster has one (it runs on the CPU otherwise)."""
 
     name: str
     version: int
     run: Callable[[StageContext], StageOutput]
+    params: type[StageParams]
     memory_mb: int = 512
     gpu: bool = False

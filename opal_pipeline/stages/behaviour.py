@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 
 import numpy as np
 from pathlib import Path
@@ -30,6 +31,7 @@ from opal_pipeline.rl.base import config_from_dict
 from opal_pipeline.rl.online import PROGRESS_FILE, OnlineConfig, OnlineRun, Progress, read_buffer
 from opal_pipeline.rl.sac import SAC, SACConfig
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
+from opal_pipeline.stages.params import StageParams
 from opal_pipeline.store.keys import stage_key
 
 VERSION = 1
@@ -40,36 +42,47 @@ LEVELS_FILE = "levels.json"
 REPLAY_FILE = "medium-replay.parquet"
 
 
+@dataclass(frozen=True)
+class BehaviourParams(StageParams):
+    """A SAC behaviour run of a D4RL environment: `sac` and `online` override SACConfig and
+    OnlineConfig fields (rl/sac.py, rl/online.py), validated by `behaviour_params`."""
+
+    env: str
+    seed: int
+    sac: dict[str, Any]
+    online: dict[str, Any]
+
+
 def behaviour_params(env: str, seed: int = 0, sac: dict[str, Any] | None = None,
-                     online: dict[str, Any] | None = None) -> dict[str, Any]:
+                     online: dict[str, Any] | None = None) -> BehaviourParams:
     """The stage's params, validated (unknown config keys raise ValueError naming them)."""
     get_behaviour_env(env)
     config_from_dict(SACConfig, dict(sac or {}), owner="behaviour.sac")
     config_from_dict(OnlineConfig, dict(online or {}), owner="behaviour.online")
-    return {"env": env, "seed": int(seed), "sac": dict(sac or {}), "online": dict(online or {})}
+    return BehaviourParams(env, int(seed), dict(sac or {}), dict(online or {}))
 
 
-def behaviour_key(params: dict[str, Any]) -> str:
-    return stage_key("behaviour", VERSION, params, {})
+def behaviour_key(params: BehaviourParams) -> str:
+    return stage_key("behaviour", VERSION, params.key_fields(), {})
 
 
-def checkpoint_folder(store_root: Path, params: dict[str, Any]) -> Path:
+def checkpoint_folder(store_root: Path, params: BehaviourParams) -> Path:
     """Where a run of `params` keeps its checkpoints between attempts."""
     return Path(store_root) / "checkpoints" / "behaviour" / behaviour_key(params)
 
 
-def make_run(params: dict[str, Any], folder: Path, log=lambda message: None) -> OnlineRun:
+def make_run(params: BehaviourParams, folder: Path, log=lambda message: None) -> OnlineRun:
     """The (possibly resumed) online run of `params` checkpointing into `folder`."""
-    spec = get_behaviour_env(params["env"])
-    sac_config = config_from_dict(SACConfig, params["sac"], owner="behaviour.sac")
-    online = config_from_dict(OnlineConfig, params["online"], owner="behaviour.online")
-    agent = SAC(spec.obs_dim, spec.act_dim, sac_config, seed=params["seed"])
-    return OnlineRun(lambda: spec.make_env(), agent, online, params["seed"], folder, log)
+    spec = get_behaviour_env(params.env)
+    sac_config = config_from_dict(SACConfig, params.sac, owner="behaviour.sac")
+    online = config_from_dict(OnlineConfig, params.online, owner="behaviour.online")
+    agent = SAC(spec.obs_dim, spec.act_dim, sac_config, seed=params.seed)
+    return OnlineRun(lambda: spec.make_env(), agent, online, params.seed, folder, log)
 
 
-def run_levels(progress: Progress, params: dict[str, Any], finished: bool) -> tuple[dict, float]:
+def run_levels(progress: Progress, params: BehaviourParams, finished: bool) -> tuple[dict, float]:
     """(levels, expert return used): our final return once finished, else the published one."""
-    spec = get_behaviour_env(params["env"])
+    spec = get_behaviour_env(params.env)
     evaluations = [(e.step, e.mean, e.policy_file) for e in progress.evaluations]
     expert = evaluations[-1][1] if finished and evaluations else spec.published_expert
     return select_levels(evaluations, expert, finished), expert
@@ -106,12 +119,12 @@ def write_level_folder(folder: Path, levels: dict, expert: float, out: Path) -> 
         {"expert_return": expert, "levels": {k: vars(v) for k, v in levels.items()}}, indent=1, sort_keys=True))
 
 
-STAGE = StageDef("behaviour", VERSION, run, memory_mb=2048)
+STAGE = StageDef("behaviour", VERSION, run, BehaviourParams, memory_mb=2048)
 
 
 # ---------------------------------------------------------------- shipping a run's levels
 
-def export_levels(store_root: Path, params: dict[str, Any], out: Path, train_command: str,
+def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_command: str,
                   episodes: int = 50) -> dict[str, Any]:
     """Write the level folder of the (possibly unfinished) run of `params` into `out`, plus
     provenance.json: the command, training wall time and step rate, and per shipped level its
@@ -124,10 +137,10 @@ def export_levels(store_root: Path, params: dict[str, Any], out: Path, train_com
     progress = Progress.read(folder)
     if progress is None:
         raise ValueError(f"{folder}: no checkpoint yet; train first (scripts/train_behaviour.py)")
-    finished = progress.step >= config_from_dict(OnlineConfig, params["online"], "behaviour.online").total_steps
+    finished = progress.step >= config_from_dict(OnlineConfig, params.online, "behaviour.online").total_steps
     levels, expert = run_levels(progress, params, finished)
     write_level_folder(folder, levels, expert, Path(out))
-    spec = get_behaviour_env(params["env"])
+    spec = get_behaviour_env(params.env)
     shipped = {}
     for name, level in levels.items():
         policy = BehaviourPolicy.load(Path(out) / f"policy-{name}.safetensors", spec.obs_dim, spec.act_dim, seed=0)

@@ -11,6 +11,7 @@ writes the same files through `write_policy` under its own key.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,10 +26,30 @@ from opal_pipeline.rl.replay import last_transitions
 from opal_pipeline.rl.trainer import train
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, UpdateMeter
 from opal_pipeline.stages.dataset import DATASET_FILE
+from opal_pipeline.stages.params import StageParams, not_keyed
 from opal_pipeline.stages.relabel import REWARDS_FILE, read_rewards
 
 POLICY_FILE = "policy.safetensors"
 POLICY_SPEC_FILE = "policy.json"
+
+
+@dataclass(frozen=True)
+class PolicyParams(StageParams):
+    """One offline RL run: the algorithm and its settings (`algorithm_params`, the workflow's
+    `rl.params.<algorithm>`), `updates` as `rl.updates` counts them, the minibatch size, what
+    RL sees of the reward (`normalize_reward`, `replay_buffer`), which reward (`reward_source`:
+    learned, gt, zero or avg) and the experiment seed. `log_every` only paces the training
+    series, so it is not keyed: a new logging interval reuses the trained policy."""
+
+    algorithm: str
+    algorithm_params: dict[str, Any]
+    updates: int
+    batch_size: int
+    normalize_reward: bool | str
+    replay_buffer: int | None
+    reward_source: str
+    seed: int
+    log_every: int = not_keyed(1000)
 
 
 def reward_variant(source: str, data: TransitionDataset, learned: np.ndarray | None) -> np.ndarray:
@@ -61,17 +82,17 @@ def normalize_rewards(rewards: np.ndarray, mode: bool | str, terminals: np.ndarr
     return ((rewards - rewards.mean()) / std).astype(np.float32)
 
 
-def training_data(p: dict[str, Any], data: TransitionDataset,
+def training_data(p: PolicyParams, data: TransitionDataset,
                   learned: np.ndarray | None) -> tuple[TransitionDataset, np.ndarray]:
     """The transitions a policy trains on (the last `replay_buffer` of them, or all) and
     their (N,) float32 rewards: the reward variant, normalised over those transitions."""
-    rewards = reward_variant(p["reward_source"], data, learned)
+    rewards = reward_variant(p.reward_source, data, learned)
     if len(rewards) != len(data):
         raise ValueError(f"rewards have {len(rewards)} rows; the dataset has {len(data)}")
-    if p.get("replay_buffer"):
-        data = last_transitions(data, p["replay_buffer"])
+    if p.replay_buffer:
+        data = last_transitions(data, p.replay_buffer)
         rewards = rewards[len(rewards) - len(data):]
-    return data, normalize_rewards(rewards, p["normalize_reward"], data.terminals)
+    return data, normalize_rewards(rewards, p.normalize_reward, data.terminals)
 
 
 def read_learned(ctx_inputs: dict[str, Any]) -> np.ndarray | None:
@@ -79,21 +100,21 @@ def read_learned(ctx_inputs: dict[str, Any]) -> np.ndarray | None:
     return read_rewards(ctx_inputs["rewards"].file(REWARDS_FILE)) if "rewards" in ctx_inputs else None
 
 
-def algorithm_params(p: dict[str, Any]) -> dict[str, Any]:
+def algorithm_params(p: PolicyParams) -> dict[str, Any]:
     """The algorithm's settings; a learning-rate schedule spans the run's updates unless set."""
     from opal_pipeline.rl.registry import ALGORITHMS
 
-    params = dict(p["algorithm_params"])
-    config_class, _ = ALGORITHMS[p["algorithm"]]
+    params = dict(p.algorithm_params)
+    config_class, _ = ALGORITHMS[p.algorithm]
     if "schedule_steps" in config_class.__dataclass_fields__ and "schedule_steps" not in params:
         params["schedule_steps"] = trainer_updates(p)
     return params
 
 
-def trainer_updates(p: dict[str, Any]) -> int:
+def trainer_updates(p: PolicyParams) -> int:
     """Gradient updates the trainer runs for `rl.updates` (AWR's paper schedule counts iterations
     of critic_steps + actor_steps updates; every other algorithm counts updates)."""
-    return total_updates(p["algorithm"], p["algorithm_params"], p["updates"])
+    return total_updates(p.algorithm, p.algorithm_params, p.updates)
 
 
 def load_policy(folder: Path, device: str = "cpu") -> Any:
@@ -105,12 +126,12 @@ def load_policy(folder: Path, device: str = "cpu") -> Any:
     return algo
 
 
-def write_policy(out: Path, p: dict[str, Any], data: TransitionDataset, seed: int,
+def write_policy(out: Path, p: PolicyParams, data: TransitionDataset, seed: int,
                  state: dict[str, torch.Tensor], history: list[dict[str, float]]) -> StageOutput:
     """Write one policy artifact's files into `out`; returns its metrics and training series."""
     save_file({k: v.contiguous().cpu() for k, v in state.items()}, out / POLICY_FILE)
     (out / POLICY_SPEC_FILE).write_text(json.dumps({
-        "algorithm": p["algorithm"], "obs_dim": data.obs_dim, "act_dim": data.act_dim,
+        "algorithm": p.algorithm, "obs_dim": data.obs_dim, "act_dim": data.act_dim,
         "params": algorithm_params(p), "seed": seed}, sort_keys=True))
     series: dict[str, list[tuple[int, float]]] = {}
     for row in history:
@@ -121,15 +142,15 @@ def write_policy(out: Path, p: dict[str, Any], data: TransitionDataset, seed: in
 
 
 def run(ctx: StageContext) -> StageOutput:
-    p = ctx.params
+    p: PolicyParams = ctx.params
     full = read_parquet(ctx.inputs["dataset"].file(DATASET_FILE))
     data, rewards = training_data(p, full, read_learned(ctx.inputs))
-    algo = make_algorithm(p["algorithm"], data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
+    algo = make_algorithm(p.algorithm, data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
     device = to_device(algo, ctx.device)  # built on the CPU first: same initial weights everywhere
     n_updates = trainer_updates(p)
-    meter = UpdateMeter(ctx, n_updates, p["log_every"])  # progress and live series; see UpdateMeter
-    history = train(meter.wrap(algo), data, rewards, n_updates=n_updates, batch_size=p["batch_size"],
-                    seed=ctx.seed + 1, log_every=p["log_every"], device=device)
+    meter = UpdateMeter(ctx, n_updates, p.log_every)  # progress and live series; see UpdateMeter
+    history = train(meter.wrap(algo), data, rewards, n_updates=n_updates, batch_size=p.batch_size,
+                    seed=ctx.seed + 1, log_every=p.log_every, device=device)
     meter.unwrap(algo)
     return write_policy(ctx.out, p, data, ctx.seed, algo.state_dict(), history)
 
@@ -137,4 +158,4 @@ def run(ctx: StageContext) -> StageOutput:
 # Version 2: rl.normalize_reward "auto" (the default) divides by the std only where the data
 # has terminals, rl.replay_buffer trains on the last N transitions, and AWR and BC save their
 # networks as actor.* / critic.* (one RL base).
-STAGE = StageDef("policy", 2, run, memory_mb=1024, gpu=True)
+STAGE = StageDef("policy", 2, run, PolicyParams, memory_mb=1024, gpu=True)

@@ -41,7 +41,7 @@ from opal_pipeline.rl.stacked import (
     train_stacked,
 )
 from opal_pipeline.stages.base import is_out_of_memory
-from opal_pipeline.stages.policy import algorithm_params, trainer_updates, training_data
+from opal_pipeline.stages.policy import PolicyParams, algorithm_params, trainer_updates, training_data
 from opal_pipeline.stages.relabel import read_rewards
 
 __all__ = ["STACKABLE", "GroupMember", "available_memory_bytes", "group_size_that_fits", "train_group"]
@@ -56,7 +56,7 @@ class GroupMember:
 
     key: str
     label: str
-    params: dict[str, Any]
+    params: PolicyParams
     seed: int
     rewards_file: Path | None = None
 
@@ -135,8 +135,8 @@ def train_group(members: list[GroupMember], dataset_file: Path, publish: Publish
 
     def need(k: int) -> int:
         try:
-            return estimate_group_bytes(p["algorithm"], params, data.obs_dim, data.act_dim, k, len(data),
-                                        p["batch_size"])
+            return estimate_group_bytes(p.algorithm, params, data.obs_dim, data.act_dim, k, len(data),
+                                        p.batch_size)
         except (RuntimeError, MemoryError) as err:  # the estimate itself could not build the networks
             if not is_out_of_memory(err):
                 raise
@@ -147,7 +147,7 @@ def train_group(members: list[GroupMember], dataset_file: Path, publish: Publish
     if size < len(members):
         parts = math.ceil(len(members) / size)
         size = math.ceil(len(members) / parts)
-        log(f"policy group of {len(members)} ({p['algorithm']}, {members[0].label}): needs about "
+        log(f"policy group of {len(members)} ({p.algorithm}, {members[0].label}): needs about "
             f"{need(len(members)) / 2**30:.1f} GiB, {budget / 2**30:.1f} GiB available; "
             f"split into {parts} groups of up to {size}")
     pending = [range(start, min(start + size, len(members))) for start in range(0, len(members), size)]
@@ -160,7 +160,7 @@ def train_group(members: list[GroupMember], dataset_file: Path, publish: Publish
             fail(members[rows.start], error)
             continue
         half = rows.start + len(rows) // 2
-        log(f"policy group of {len(rows)} ({p['algorithm']}, {members[rows.start].label}) ran out of memory "
+        log(f"policy group of {len(rows)} ({p.algorithm}, {members[rows.start].label}) ran out of memory "
             f"({str(error).splitlines()[0][:160]}); retrying as groups of {half - rows.start} and {rows.stop - half}")
         pending[:0] = [range(rows.start, half), range(half, rows.stop)]
 
@@ -173,9 +173,9 @@ def _train_chunk(members: list[GroupMember], rewards: np.ndarray, data: Transiti
     p = members[rows.start].params
     start = time.perf_counter()
     try:
-        results = train_stacked(p["algorithm"], algorithm_params(p), data, rewards[rows.start:rows.stop],
+        results = train_stacked(p.algorithm, algorithm_params(p), data, rewards[rows.start:rows.stop],
                                 [members[i].seed for i in rows], n_updates=trainer_updates(p),
-                                batch_size=p["batch_size"], log_every=p["log_every"], device=device,
+                                batch_size=p.batch_size, log_every=p.log_every, device=device,
                                 threads=threads, progress=progress)
     except (RuntimeError, MemoryError) as err:
         if not is_out_of_memory(err):

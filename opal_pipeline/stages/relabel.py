@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from opal_pipeline.data.schema import read_parquet
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, write_left_out
+from opal_pipeline.stages.params import StageParams
 from opal_pipeline.stages.dataset import DATASET_FILE, NO_TRUTH
 from opal_pipeline.stages.reward import load_reward_model, reward_states
 
@@ -19,9 +22,16 @@ def read_rewards(path) -> np.ndarray:
     return pq.read_table(path).column("reward").to_numpy().astype(np.float32)
 
 
+@dataclass(frozen=True)
+class RelabelParams(StageParams):
+    """`round`: the active-learning round whose model relabels (None: the last)."""
+
+    round: int | None = None
+
+
 def run(ctx: StageContext) -> StageOutput:
     data = read_parquet(ctx.inputs["dataset"].file(DATASET_FILE))
-    model = load_reward_model(ctx.inputs["reward"].path, ctx.params.get("round"))
+    model = load_reward_model(ctx.inputs["reward"].path, ctx.params.round)
     rewards = model.mean_reward(reward_states(data)).numpy().astype(np.float32)
     pq.write_table(pa.table({"reward": rewards}), ctx.out / REWARDS_FILE)
     metrics = {"relabel/reward_mean": float(rewards.mean()), "relabel/reward_std": float(rewards.std())}
@@ -33,4 +43,4 @@ def run(ctx: StageContext) -> StageOutput:
     return StageOutput(metrics={**metrics, "relabel/gt_correlation": corr})
 
 
-STAGE = StageDef("relabel", 2, run)
+STAGE = StageDef("relabel", 2, run, RelabelParams)

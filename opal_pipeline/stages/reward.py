@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +26,42 @@ from opal_pipeline.preference.labelers import OracleLabeler, OracleNoise, snippe
 from opal_pipeline.preference.reward_models import make_reward_model
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, write_left_out
 from opal_pipeline.stages.dataset import DATASET_FILE, NO_TRUTH
+from opal_pipeline.stages.params import StageParams, keyed_when_set, not_keyed
 
 MODEL_FILE = "model.safetensors"
 MODEL_SPEC_FILE = "model.json"
 LABELS_FILE = "labels.parquet"
-SCHEDULE_KEYS = tuple(RewardConfig.__dataclass_fields__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RewardParams(RewardConfig, StageParams):
+    """The workflow's `reward` section (the schedule), the query method, the experiment seed
+    and who labels: the oracle (its noise, when not perfect), a person (annotator, the
+    answers they learn from, the instruction; their answers' digest goes to the manifest) or
+    a labels file (its digest and annotator; `labels_path` says where it is, unkeyed)."""
+
+    method: str
+    model: str
+    acquisition: str
+    seed: int
+    labeler: str = "oracle"
+    oracle: dict[str, Any] | None = keyed_when_set()
+    annotator: str | None = keyed_when_set()
+    learn_from: list[str] | None = keyed_when_set()
+    instruction: str | None = keyed_when_set()
+    labels: dict[str, Any] | None = keyed_when_set()
+    dropout_sampler: int | None = keyed_when_set()
+    """2 for dropout models: their query-time mask sampler changed (16-bit masks), so dropout
+    rewards cached with the old sampler are recomputed; ensemble keys are kept."""
+    labels_path: str | None = not_keyed(None)
+    policy_rounds: list[int] = not_keyed([])
+    """Every round's model is saved; this picks which get relabelled (relabel nodes)."""
+    threads: int = not_keyed(1)
+
+    @property
+    def schedule(self) -> RewardConfig:
+        """The section as RewardConfig (what the active-learning loop reads)."""
+        return self
 
 
 def reward_states(data: TransitionDataset) -> torch.Tensor:
@@ -75,21 +107,21 @@ def heldout_accuracy(model: torch.nn.Module, states: torch.Tensor, left: np.ndar
 
 
 def run(ctx: StageContext) -> StageOutput:
-    p = ctx.params
-    schedule = RewardConfig(**{k: p[k] for k in SCHEDULE_KEYS if k in p})
+    p: RewardParams = ctx.params
+    schedule: RewardConfig = p.schedule
     dataset_path = ctx.inputs["dataset"].file(DATASET_FILE)
     data = read_parquet(dataset_path)
     pool = QueryPool.read(ctx.inputs["pool"].path)
     states = reward_states(data)
     train_pool, labeler = pool, None
-    if p.get("labels_path"):  # labels from a file: learn from its pairs, in one round
+    if p.labels_path:  # labels from a file: learn from its pairs, in one round
         from opal_pipeline.data.labels_file import TableLabeler, file_pool, read_labels
 
-        table = read_labels(p["labels_path"], p["labels"]["annotator"])
+        table = read_labels(p.labels_path, p.labels["annotator"])
         train_pool, labeler = file_pool(table, pool), TableLabeler(table)
         schedule = dataclasses.replace(schedule, initial_pairs=len(table), rounds=0)
     snippets = states[snippet_rows(train_pool.snippet_starts, train_pool.length)]  # (S, L, D)
-    spec = {"kind": p["model"], "obs_dim": data.obs_dim, "hidden_sizes": list(schedule.hidden_sizes),
+    spec = {"kind": p.model, "obs_dim": data.obs_dim, "hidden_sizes": list(schedule.hidden_sizes),
             "ensemble_size": schedule.ensemble_size, "dropout": schedule.dropout,
             "dropout_passes": schedule.dropout_passes, "dropout_mask": schedule.dropout_mask, "seed": ctx.seed}
     model = make_reward_model(spec["kind"], data.obs_dim, tuple(schedule.hidden_sizes), schedule.ensemble_size,
@@ -97,7 +129,7 @@ def run(ctx: StageContext) -> StageOutput:
                               states.mean(0), states.std(0), schedule.dropout_mask)
     if labeler is None:
         labeler = ctx.labeler_for(dataset_path, p) if ctx.labeler_for else OracleLabeler(
-            data.gt_rewards, OracleNoise(**p["oracle"]) if p.get("oracle") else None)
+            data.gt_rewards, OracleNoise(**p.oracle) if p.oracle else None)
     sample = np.random.default_rng(ctx.seed + 3).choice(len(data), min(schedule.correlation_sample, len(data)),
                                                         replace=False)
     gt_sample = data.gt_rewards[sample].astype(np.float64) if data.has_truth else None
@@ -117,7 +149,7 @@ def run(ctx: StageContext) -> StageOutput:
         return {"reward/heldout_accuracy": accuracy, "reward/gt_correlation": corr}
 
     (ctx.out / "rounds").mkdir()
-    result = run_active_learning(model, train_pool, snippets, labeler, p["acquisition"], schedule, ctx.seed,
+    result = run_active_learning(model, train_pool, snippets, labeler, p.acquisition, schedule, ctx.seed,
                                  on_round_end)
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, ctx.out / MODEL_FILE)
     (ctx.out / MODEL_SPEC_FILE).write_text(json.dumps(spec, sort_keys=True))
@@ -137,16 +169,17 @@ def run(ctx: StageContext) -> StageOutput:
                        record=labels_record(p, rows))
 
 
-def labels_record(params: dict[str, Any], rows: list) -> dict[str, Any]:
+def labels_record(params: RewardParams, rows: list) -> dict[str, Any]:
     """The manifest's note of who labelled and a digest of the answers used (in their order)."""
     from opal_pipeline.data.labels_file import answers_digest
 
-    who = {k: params[k] for k in ("labeler", "annotator", "learn_from", "instruction", "oracle", "labels")
-           if k in params}
+    keyed = params.key_fields()
+    who = {k: keyed[k] for k in ("labeler", "annotator", "learn_from", "instruction", "oracle", "labels")
+           if k in keyed}
     return {"labels_source": who, "answers_sha256": answers_digest([(r.left_start, r.right_start, r.label)
                                                                     for r in rows])}
 
 
 # 3: the dropout network's weights and training masks come from derive_seed generators (no
 # global torch seeding), and the paper protocol's schedule settings exist.
-STAGE = StageDef("reward", 3, run, memory_mb=1024)
+STAGE = StageDef("reward", 3, run, RewardParams, memory_mb=1024)

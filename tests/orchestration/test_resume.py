@@ -44,11 +44,11 @@ def test_failed_stage_skips_dependents_and_retry_finishes(tiny_workflow, store, 
     original = registry.STAGES["reward"]
 
     def broken(ctx):
-        if ctx.params["method"] == "random":
+        if ctx.params.method == "random":
             raise RuntimeError("injected failure")
         return original.run(ctx)
 
-    monkeypatch.setitem(registry.STAGES, "reward", StageDef("reward", original.version, broken))
+    monkeypatch.setitem(registry.STAGES, "reward", StageDef("reward", original.version, broken, original.params))
     failed = run_sweep(load_sweep(tiny_workflow), str(store), executor="serial", printer=quiet)
     assert not failed.ok
     assert failed.count("failed") == 1 and failed.count("skipped") == 3  # relabel, policy, evaluate

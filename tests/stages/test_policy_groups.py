@@ -13,7 +13,7 @@ from opal_pipeline.orchestration.groups import GroupPlanner, group_signature, un
 from opal_pipeline.rl import stacked
 from opal_pipeline.rl.replay import last_transitions
 from opal_pipeline.stages import policy_group
-from opal_pipeline.stages.policy import normalize_rewards, training_data
+from opal_pipeline.stages.policy import PolicyParams, normalize_rewards, training_data
 from opal_pipeline.stages.policy_group import GroupMember, group_size_that_fits, train_group
 
 
@@ -34,7 +34,7 @@ def tiny_dataset(n: int = 200, terminal_every: int = 0) -> TransitionDataset:
 def params(**overrides):
     p = {"algorithm": "bc", "algorithm_params": {}, "updates": 6, "batch_size": 16,
          "normalize_reward": "auto", "replay_buffer": None, "log_every": 3, "reward_source": "gt", "seed": 0}
-    return {**p, **overrides}
+    return PolicyParams(**{**p, **overrides})
 
 
 def test_normalize_rewards_modes():
@@ -141,14 +141,14 @@ def test_out_of_memory_halves_the_group_and_a_single_policy_fails_alone(tmp_path
 def test_planner_groups_a_tasks_policies_and_notices_unstackable(tiny_workflow):
     dag = build_dag(load_sweep(tiny_workflow, ["algorithms=[awr, bcq]"]))
     policies = [n for n in dag.nodes.values() if n.stage == "policy"]
-    signatures = {n.params["algorithm"]: set() for n in policies}
+    signatures = {n.params.algorithm: set() for n in policies}
     for node in policies:
-        signatures[node.params["algorithm"]].add(group_signature(node))
+        signatures[node.params.algorithm].add(group_signature(node))
     assert len(signatures["awr"]) == 1 and None not in signatures["awr"] and signatures["bcq"] == {None}
     assert unstackable_notices(dag) == ["rl.batched_policies: 'bcq' cannot be stacked (stackable: awr, bc, iql); "
                                         "its policies train one at a time"]
     planner = GroupPlanner(dag)
-    awr = [n for n in policies if n.params["algorithm"] == "awr"]
+    awr = [n for n in policies if n.params.algorithm == "awr"]
     assert all(planner.hold(n) for n in awr[:-1]) and not list(planner.release({n.key for n in awr[:-1]}))
     assert planner.hold(awr[-1]) and list(planner.release({n.key for n in awr})) == [awr]
 

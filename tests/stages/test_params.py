@@ -1,0 +1,87 @@
+"""Every stage's typed params against its key: each keyed field changes the key, each unkeyed
+field does not, and nothing outside the params (threads, run options, logging) does."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from opal_pipeline.config.workflow import load_sweep
+from opal_pipeline.orchestration.dag import build_dag, node_key
+from opal_pipeline.stages import behaviour
+from opal_pipeline.stages.params import KEYED, WHEN_SET, StageParams
+from opal_pipeline.stages.registry import STAGES
+
+ONE_OF_EACH = ["methods=[random]", "baselines=[gt]"]
+
+
+def perturbed(value):
+    """A different value of the same kind (None becomes a string: a set variant)."""
+    if value is None:
+        return "set"
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 1
+    if isinstance(value, float):
+        return value * 2 + 1
+    if isinstance(value, str):
+        return value + "-other"
+    if isinstance(value, (list, tuple)):
+        return [*value, *(value[:1] or [1])]
+    if isinstance(value, dict):
+        return {**value, "other": 1}
+    raise TypeError(f"no perturbation for {value!r}")
+
+
+def sample_nodes(tiny_workflow):
+    """(stage, params, inputs) of one node of every stage: a sweep's seven and `behaviour`."""
+    dag = build_dag(load_sweep(tiny_workflow, ONE_OF_EACH))
+    nodes = {}
+    for node in dag.nodes.values():
+        if node.stage == "evaluate" and node.params.policy is not None:
+            continue  # the random-policy evaluation: keep the policy's one, with an input
+        nodes.setdefault(node.stage, (node.params, node.inputs))
+    nodes["behaviour"] = (behaviour.behaviour_params("hopper"), {})
+    return nodes
+
+
+def test_every_stage_declares_frozen_params(tiny_workflow):
+    nodes = sample_nodes(tiny_workflow)
+    assert set(nodes) == set(STAGES)
+    for name, definition in STAGES.items():
+        assert issubclass(definition.params, StageParams) and definition.params.__dataclass_params__.frozen, name
+        assert isinstance(nodes[name][0], definition.params)
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_each_keyed_field_changes_the_key_and_no_unkeyed_one_does(tiny_workflow, stage):
+    params, inputs = sample_nodes(tiny_workflow)[stage]
+    base = node_key(stage, params, inputs)
+    assert base == node_key(stage, dataclasses.replace(params), inputs)  # rebuilding changes nothing
+    for f in dataclasses.fields(params):
+        other = dataclasses.replace(params, **{f.name: perturbed(getattr(params, f.name))})
+        changed = node_key(stage, other, inputs) != base
+        keyed = f.metadata.get(KEYED, True)
+        assert changed == keyed, f"{stage}.{f.name}: {'keyed' if keyed else 'not keyed'} but the key " \
+                                 f"{'did not change' if keyed else 'changed'}"
+        if f.metadata.get(WHEN_SET) and getattr(params, f.name) is None:
+            assert f.name not in params.key_fields()  # unset variants leave older keys as they were
+
+
+def test_logging_threads_and_run_options_leave_every_key_alone(tiny_workflow):
+    keys = sorted(build_dag(load_sweep(tiny_workflow, ONE_OF_EACH)).nodes)
+    for setting in ("rl.log_every=7", "rl.threads=2", "reward.threads=2", "rl.device=cpu", "rl.group_size=3",
+                    "rl.batched_policies=false", "reward.policy_rounds=[0]", "labeling.port=0"):
+        dag = build_dag(load_sweep(tiny_workflow, [*ONE_OF_EACH, setting]))
+        if setting.startswith("reward.policy_rounds"):  # adds round-0 relabel/policy/evaluate nodes
+            assert set(keys) <= set(dag.nodes), setting
+        else:
+            assert sorted(dag.nodes) == keys, setting
+
+
+def test_a_stage_refuses_another_stages_params(tiny_workflow):
+    params, inputs = sample_nodes(tiny_workflow)["relabel"]
+    with pytest.raises(TypeError, match="stage 'policy' takes PolicyParams, got RelabelParams"):
+        node_key("policy", params, inputs)
