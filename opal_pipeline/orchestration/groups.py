@@ -38,7 +38,7 @@ from opal_pipeline.stages.policy_group import STACKABLE, GroupMember, train_grou
 from opal_pipeline.stages.registry import STAGES
 from opal_pipeline.stages.relabel import REWARDS_FILE
 from opal_pipeline.store.artifact_store import ArtifactStore
-from opal_pipeline.store.locks import claim_stage
+from opal_pipeline.store.locks import Busy, claim_stage
 from opal_pipeline.store.keys import stage_key
 
 # Policy params that may differ inside a group: each member's reward and seed.
@@ -127,17 +127,27 @@ class GroupPlanner:
             yield self.held.pop(sig)
 
 
-def execute_group(store_root: str, group: PolicyGroup, progress: Sink | None = None) -> list[NodeOutcome]:
+def execute_group(store_root: str, group: PolicyGroup, progress: Sink | None = None,
+                  wait: bool = False) -> list[NodeOutcome]:
     """Run `group`: its cached members from the store, the rest trained together; one outcome
     per node, in order. What runs out of memory is split (stages/policy_group.py). `progress`
-    receives each trained member's ProgressEvents (its updates so far)."""
+    receives each trained member's ProgressEvents (its updates so far).
+
+    A member another driver is computing (two sweeps sharing a store, whose groups overlap) is
+    not waited for up front: the others train first, their claims are released, and only then
+    does this wait for it (`wait=True`: its artifact, or its claim if that driver died). So two
+    drivers never serialize on each other's groups, and no claim is held while waiting."""
     store = ArtifactStore(store_root)
     outcomes: dict[str, NodeOutcome] = {}
     todo: list[Node] = []
+    elsewhere: list[Node] = []
     claims = []
     try:
-        for node in group.nodes:  # claimed in the DAG's order, so two drivers never deadlock
-            claim = _claim(store, node, progress)
+        for node in group.nodes:  # claimed in the DAG's order
+            claim = _claim(store, node, progress, wait)
+            if isinstance(claim, Busy):
+                elsewhere.append(node)
+                continue
             found = store.open(node.stage, node.key, files=[METRICS_FILE]) if claim is None else None
             if found is not None:
                 outcomes[node.key] = NodeOutcome(node.key, node.stage, "cached", found.manifest.get("wall_s", 0.0),
@@ -151,16 +161,19 @@ def execute_group(store_root: str, group: PolicyGroup, progress: Sink | None = N
     finally:
         for claim in claims:
             claim.release()
+    if elsewhere:
+        rest = execute_group(store_root, PolicyGroup(tuple(elsewhere), group.threads), progress, wait=True)
+        outcomes.update((outcome.key, outcome) for outcome in rest)
     return [outcomes[node.key] for node in group.nodes]
 
 
-def _claim(store: ArtifactStore, node: Node, progress: Sink | None):
+def _claim(store: ArtifactStore, node: Node, progress: Sink | None, wait: bool):
     """A claim on the member's key as execute_node takes one (None: published meanwhile, or an
-    object store, where there are no locks)."""
+    object store, where there are no locks; Busy: another driver holds it and `wait` is False)."""
     if store.remote is not None:
         return None if store.exists(node.stage, node.key) else _NO_LOCK
     return claim_stage(store.root, node.stage, node.key, lambda: store.exists(node.stage, node.key),
-                       on_wait=lambda lease: say_waiting(node, lease, progress))
+                       on_wait=lambda lease: say_waiting(node, lease, progress), wait=wait)
 
 
 class _NoLock:

@@ -115,13 +115,21 @@ class StageClaim:
         self.release()
 
 
+@dataclass(frozen=True)
+class Busy:
+    """What a non-waiting claim returns while another live driver holds the stage (its lease)."""
+
+    lease: dict
+
+
 def claim_stage(store_root: Path | str, stage: str, key: str, published: Callable[[], bool],
                 lease_s: float = LEASE_S, poll_s: float = POLL_S,
-                on_wait: Callable[[dict], None] | None = None) -> StageClaim | None:
+                on_wait: Callable[[dict], None] | None = None, wait: bool = True) -> StageClaim | Busy | None:
     """A claim on (stage, key), or None once `published()` is true (another driver finished it).
 
     Waits while a live holder's lease is current; `on_wait(lease)` is called once when it
-    starts waiting (to say who computes the stage).
+    starts waiting (to say who computes the stage). With `wait=False` it returns `Busy`
+    instead of waiting.
     """
     path = lock_path(store_root, stage, key)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,6 +147,8 @@ def claim_stage(store_root: Path | str, stage: str, key: str, published: Callabl
         if lease and lease.get("expires", float("inf")) < time.time():
             return StageClaim(path, fd, lease_s, taken_over=True)
         os.close(fd)
+        if not wait:
+            return Busy(lease)
         if not told and on_wait is not None:
             on_wait(lease)
             told = True

@@ -106,3 +106,50 @@ def test_unstackable_algorithm_trains_one_at_a_time_with_a_notice(tiny_workflow,
     assert [line for line in lines if "batched_policies" in line] == [
         "rl.batched_policies: 'bcq' cannot be stacked (stackable: awr, bc, iql); its policies train one at a time"]
     assert all("group" not in m for m in policy_manifests(store).values())
+
+
+HOLDER = """
+import sys, time
+from pathlib import Path
+from opal_pipeline.store.locks import claim_stage
+store, key, flags = sys.argv[1], sys.argv[2], Path(sys.argv[3])
+claim = claim_stage(store, "policy", key, lambda: False)
+(flags / "held").write_text("1")
+while not (flags / "go").exists():
+    time.sleep(0.05)
+claim.release()  # this driver gives up without publishing
+"""
+
+
+def test_a_member_another_driver_computes_does_not_hold_up_the_rest(tiny_workflow, store, tmp_path):
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from opal_pipeline.orchestration.dag import build_dag
+    from opal_pipeline.orchestration.groups import PolicyGroup, execute_group
+    from opal_pipeline.store.artifact_store import ArtifactStore
+
+    sweep = load_sweep(tiny_workflow, ["methods=[]", "baselines=[gt, zero, avg]", "rl.updates=20"])
+    assert run_sweep(sweep, str(store), executor="serial", printer=lambda *a: None, until="dataset").ok
+    policies = [n for n in build_dag(sweep).nodes.values() if n.stage == "policy"]
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(store), policies[0].key, str(flags)])
+    while not (flags / "held").exists():
+        time.sleep(0.05)
+    outcomes = []
+    runner = threading.Thread(target=lambda: outcomes.extend(execute_group(str(store), PolicyGroup(tuple(policies), 1))))
+    runner.start()
+    artifacts = ArtifactStore(store)
+    deadline = time.time() + 120
+    while not all(artifacts.exists("policy", n.key) for n in policies[1:]) and time.time() < deadline:
+        time.sleep(0.1)
+    assert all(artifacts.exists("policy", n.key) for n in policies[1:])  # trained while the first was held
+    assert runner.is_alive() and not artifacts.exists("policy", policies[0].key)  # now it waits for that one
+    (flags / "go").write_text("1")
+    holder.wait(timeout=30)
+    runner.join(timeout=120)
+    assert [o.status for o in outcomes] == ["computed"] * 3  # the holder gave up: this driver trained it
+    assert artifacts.exists("policy", policies[0].key)
