@@ -25,7 +25,7 @@ def _fail(message: str) -> None:
 def write_atomic(data: TransitionDataset, out: Path, provenance: dict | None = None) -> None:
     """Write `data` as Parquet to `out` (with `provenance` in its metadata) via a temp file in
     the same folder, fsync and os.replace; a failure leaves no partial file."""
-    from opal_pipeline.export.atomic import atomic_output
+    from opal_pipeline.store.atomic import atomic_output
 
     with atomic_output(out) as tmp:
         write_parquet(data, tmp, provenance)

@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from opal_pipeline.data.schema import PROVENANCE_KEY, DatasetError, TransitionDataset, to_table
-from opal_pipeline.export.atomic import atomic_output
+from opal_pipeline.store.atomic import atomic_output
 
 FORMATS = ("minari", "d4rl", "parquet")
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from opal_pipeline.export.atomic import atomic_output
+from opal_pipeline.store.atomic import atomic_output
 
 SPEC_NAME = "opal_reward.json"
 FORMAT_VERSION = 1

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from opal_pipeline.store.atomic import atomic_output
+
 WIDTH, HEIGHT = 320, 240
 SHEET_COLUMNS = 10
 JPEG_QUALITY = 75
@@ -114,13 +116,8 @@ def write_sheet(images: list[np.ndarray], out: Path) -> None:
     sheet = Image.new("RGB", (columns * WIDTH, rows * HEIGHT), (255, 255, 255))
     for i, image in enumerate(images):
         sheet.paste(Image.fromarray(image), ((i % columns) * WIDTH, (i // columns) * HEIGHT))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + f".{os.getpid()}.part")
-    with open(tmp, "wb") as handle:
-        sheet.save(handle, format="JPEG", quality=JPEG_QUALITY)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, out)
+    with atomic_output(out) as tmp:
+        sheet.save(tmp, format="JPEG", quality=JPEG_QUALITY)
 
 
 def _worker_main() -> None:  # pragma: no cover - runs in the child process

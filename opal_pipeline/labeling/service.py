@@ -49,6 +49,7 @@ from opal_pipeline.labeling.errors import LabelingError
 from opal_pipeline.labeling.server import make_server
 from opal_pipeline.labeling.views import DatasetView, maze_scene, open_view, snippet_payload
 from opal_pipeline.preference.labelers import Query
+from opal_pipeline.store.atomic import write_text_atomic
 
 CHOICES = ("left", "right", "equal", "skip")
 STATE_FILE = "server.json"
@@ -505,14 +506,15 @@ class HumanLabelerService:
 
     @property
     def url(self) -> str:
-        """The page's address ('' until the server started), with `?token=` when one is needed;
-        a wildcard host (0.0.0.0, ::) is shown as this machine's name."""
-        if self._server is None:
-            return ""
+        """The page's address ('' until the server started and its state file is written), with
+        `?token=` when one is needed; a wildcard host (0.0.0.0, ::) is shown as this machine's name."""
+        return "" if self._server is None else self._url_of(self._server)
+
+    def _url_of(self, server: Any) -> str:
         host = socket.gethostname() if self.host in ("0.0.0.0", "::", "") else self.host
         host = f"[{host}]" if ":" in host else host
         query = f"?token={self.token}" if self.token else ""
-        return f"http://{host}:{self._server.server_address[1]}/{query}"
+        return f"http://{host}:{server.server_address[1]}/{query}"
 
     def check_token(self, given: str | None) -> bool:
         """Whether a request may proceed: always without a token, else only with the same one."""
@@ -535,19 +537,16 @@ class HumanLabelerService:
         if self._server is not None:
             return
         try:
-            self._server = make_server(self, self.host, self.port)
+            server = make_server(self, self.host, self.port)
         except OSError as err:
             raise RuntimeError(f"the labeling page cannot listen on {self.host}:{self.port} ({err}); "
                                f"set another port (workflow key labeling.port, 0 = any free port)") from None
-        self._server_thread = threading.Thread(target=self._server.serve_forever, name="opal-label-http",
-                                               daemon=True)
+        self._server_thread = threading.Thread(target=server.serve_forever, name="opal-label-http", daemon=True)
         self._server_thread.start()
-        state = {"url": self.url, "host": self.host, "port": self._server.server_address[1],
+        state = {"url": self._url_of(server), "host": self.host, "port": server.server_address[1],
                  "pid": os.getpid(), "started_at": time.time(), "answers": str(self.store.path)}
-        tmp = self.root / f".{STATE_FILE}.{os.getpid()}"
-        with open(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), "w") as handle:  # holds the token
-            handle.write(json.dumps(state, indent=1))
-        os.replace(tmp, self.root / STATE_FILE)
+        write_text_atomic(self.root / STATE_FILE, json.dumps(state, indent=1), mode=0o600)  # holds the token
+        self._server = server  # `url` is set once `opal-pipe label` can find the state file
         who = f" for annotator '{self.annotator}'" if self.annotator else ""
         self.announce(f"labeler{who}: open {self.url} (answers saved in {self.store.path})")
 

@@ -10,7 +10,7 @@ one per `next_finished` call, like those of single nodes.
 from __future__ import annotations
 
 import os
-from typing import Iterator, Protocol
+from typing import Protocol
 
 from opal_pipeline.orchestration.dag import Node
 from opal_pipeline.orchestration.execute import NodeOutcome, execute_node

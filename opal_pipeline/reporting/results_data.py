@@ -19,12 +19,12 @@ import io
 import math
 import os
 import platform
-import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 from opal_pipeline.reporting.collect import CellResult, SweepResults
+from opal_pipeline.store.atomic import write_text_atomic
 from opal_pipeline.store.provenance import commit_label
 
 
@@ -161,16 +161,7 @@ def write_part(rows: list[ResultRow], folder: Path | str, part: str) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / f"{part}.csv"
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{part}.", suffix=".part")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(_render(rows))
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(target, _render(rows))
     return target
 
 

@@ -41,6 +41,7 @@ from safetensors.torch import load_file, save_file
 
 from opal_pipeline.rl.base import Batch
 from opal_pipeline.rl.sac import SAC
+from opal_pipeline.store.atomic import write_text_atomic
 from opal_pipeline.store.keys import derive_seed
 
 PROGRESS_FILE = "progress.json"
@@ -264,10 +265,7 @@ class OnlineRun:
         p.chunks.append([start, p.step])
         p.wall_s = wall_s
         p.evaluations.append(Evaluation(p.step, wall_s, returns, policy_file))
-        tmp = self.folder / (PROGRESS_FILE + ".part")
-        tmp.write_text(p.to_json())
-        _fsync(tmp)
-        os.replace(tmp, self.folder / PROGRESS_FILE)
+        write_text_atomic(self.folder / PROGRESS_FILE, p.to_json())
         if old_state and old_state != p.state_file:
             (self.folder / old_state).unlink(missing_ok=True)
         self.log(f"step {p.step}: eval return {np.mean(returns):.1f} +- {np.std(returns):.1f} "

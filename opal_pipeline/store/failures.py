@@ -13,11 +13,11 @@ in the driver's local cache folder (the driver writes them; workers never do).
 
 from __future__ import annotations
 
-import os
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
+
+from opal_pipeline.store.atomic import write_text_atomic
 
 FAILURES = "failures"
 KEEP = 5
@@ -46,9 +46,7 @@ class FailureLog:
         target.parent.mkdir(parents=True, exist_ok=True)
         stamp = time.strftime("%Y-%m-%d %H:%M:%S %Z")
         text = f"stage: {stage}\nlabel: {label}\nkey: {key}\nat: {stamp}\n\n{error.rstrip()}\n"
-        part = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}.part")
-        part.write_text(text)
-        os.replace(part, target)
+        write_text_atomic(target, text)
         self._prune(target.parent)
         return target
 

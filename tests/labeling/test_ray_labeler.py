@@ -3,6 +3,8 @@ reward stages waiting at once; the pairs they share are asked once."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from opal_pipeline.config.workflow import load_sweep
@@ -21,9 +23,12 @@ def test_two_reward_stages_wait_on_one_human_labeler_actor(tmp_path, tiny_workfl
     state = helpers.wait_for(lambda: read_state(store), timeout=120)
     client = helpers.Client(state["url"])
     callers, stages, answered = 0, set(), 0
+    patience = time.time() + 120  # on a loaded machine the second stage may start late: wait for it
     while run.thread.is_alive() and answered < 5:
         body = client.get("/api/next?wait=2")
         callers = max(callers, body["progress"]["waiting_callers"])
+        if callers < 2 and time.time() < patience:
+            continue  # answer nothing until both stages have been seen waiting at once
         if body["query"] is not None:
             stages.add(body["query"]["stage"])
             client.post("/api/answer", {"id": body["query"]["id"], "choice": "left"})
