@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 import typer
 
@@ -133,6 +133,3 @@ def register(app: typer.Typer) -> None:
     datasets.command("build")(build_dataset)
     app.add_typer(datasets, name="datasets")
     app.command("ingest")(ingest)
-
-
-COMMANDS: dict[str, Callable[..., None]] = {"list": list_datasets, "build": build_dataset, "ingest": ingest}

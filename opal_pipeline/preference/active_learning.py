@@ -22,8 +22,9 @@ from opal_pipeline.config.schema import RewardConfig
 from opal_pipeline.data.snippets import QueryPool
 from opal_pipeline.preference.acquisition import ACQUISITIONS, select_batch
 from opal_pipeline.preference.labelers import Labeler, Query
+from opal_pipeline.preference.reward_models import RewardModel
 from opal_pipeline.preference.training import PreferenceTrainer
-from opal_pipeline.store.keys import derive_seed
+from opal_pipeline.store.keys import derive_seed, sub_seed
 
 
 @dataclass
@@ -46,7 +47,7 @@ class ActiveLearningResult:
             self.series.setdefault(name, []).append((step, float(value)))
 
 
-RoundHook = Callable[[int, torch.nn.Module], dict[str, float]]
+RoundHook = Callable[[int, RewardModel], dict[str, float]]
 
 
 def _initial_pairs(n_pairs: int, schedule: RewardConfig, members: int, seed: int,
@@ -61,7 +62,7 @@ def _initial_pairs(n_pairs: int, schedule: RewardConfig, members: int, seed: int
             for m in range(members)]
 
 
-def run_active_learning(model: torch.nn.Module, pool: QueryPool, snippets: torch.Tensor, labeler: Labeler,
+def run_active_learning(model: RewardModel, pool: QueryPool, snippets: torch.Tensor, labeler: Labeler,
                         acquisition: str, schedule: RewardConfig, seed: int,
                         on_round_end: RoundHook | None = None) -> ActiveLearningResult:
     """Run the schedule; `snippets` (S, L, D) are the pool snippets' states (row s = pool.snippet_starts[s]).
@@ -82,14 +83,14 @@ class _Loop:
     """The state of one active-learning run: the labels so far (per member: the pair ids it
     trains on), the pairs still open, the trainer and the generators (seeded from `seed`)."""
 
-    def __init__(self, model: torch.nn.Module, pool: QueryPool, snippets: torch.Tensor, labeler: Labeler,
+    def __init__(self, model: RewardModel, pool: QueryPool, snippets: torch.Tensor, labeler: Labeler,
                  schedule: RewardConfig, seed: int, on_round_end: RoundHook | None) -> None:
         self.model, self.pool, self.snippets, self.labeler = model, pool, snippets, labeler
         self.schedule, self.seed, self.on_round_end = schedule, seed, on_round_end
         self.rng = np.random.default_rng(seed)
         self.trainer = PreferenceTrainer(model, snippets, schedule.learning_rate, schedule.weight_decay,
-                                         schedule.batch_size, seed + 1)
-        self.score_generator = torch.Generator().manual_seed(seed + 2)
+                                         schedule.batch_size, sub_seed(seed, "reward/trainer"))
+        self.score_generator = torch.Generator().manual_seed(sub_seed(seed, "reward/scoring"))
         self.result = ActiveLearningResult()
         self.open_pairs = np.ones(len(pool.left), dtype=bool)
         self.answered: dict[int, float] = {}  # pool pair id -> label

@@ -7,7 +7,7 @@ never knows which model made it. Rewards are per state: r(s), shape (n_states, n
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 from torch import nn
@@ -17,7 +17,14 @@ from opal_pipeline.preference.layers import linear_init
 
 
 class RewardModel(Protocol):
+    """What the active-learning loop, the reward stage and the relabel stage use of a reward
+    model (both kinds below are torch modules that have it)."""
+
     n_samples: int
+
+    def train(self, mode: bool = True) -> Any: ...
+
+    def eval(self) -> Any: ...
 
     def member_rewards(self, states: torch.Tensor) -> torch.Tensor:
         """Training-mode rewards (M, B, ...) for member-stacked states (M, B, ..., D)."""
@@ -143,7 +150,7 @@ class EnsembleRewardNet(nn.Module):
 
 def make_reward_model(kind: str, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, dropout: float,
                       dropout_passes: int, seed: int, obs_mean: torch.Tensor, obs_std: torch.Tensor,
-                      dropout_mask: str = "per_state") -> nn.Module:
+                      dropout_mask: str = "per_state") -> RewardModel:
     """The reward model a query method names: `ensemble` (M members) or `dropout` (1 net, MC passes)."""
     if kind == "ensemble":
         return EnsembleRewardNet(obs_dim, hidden_sizes, members, seed, obs_mean, obs_std)

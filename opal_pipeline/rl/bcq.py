@@ -49,6 +49,7 @@ from opal_pipeline.rl.modules import (
     repeat_rows,
     soft_clipped_backup,
 )
+from opal_pipeline.store.keys import sub_seed
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,7 @@ class BCQ:
             self.critic.parameters(), lr=config.critic_lr, fused=True)
         self.actor_optimizer = torch.optim.Adam(
             self.actor.parameters(), lr=config.actor_lr, fused=True)
-        self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
+        self.generator = torch.Generator().manual_seed(sub_seed(seed, "rl/actions"))
         self.num_updates = 0
         self._state = AlgorithmState(
             "BCQ",

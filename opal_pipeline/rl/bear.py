@@ -51,6 +51,7 @@ from opal_pipeline.rl.modules import (
     repeat_rows,
     soft_clipped_backup,
 )
+from opal_pipeline.store.keys import sub_seed
 
 MMD_KERNELS = ("laplacian", "gaussian")
 LOG_ALPHA_BOUNDS = (-5.0, 10.0)
@@ -175,7 +176,7 @@ class BEAR:
             ],
             fused=True,
         )
-        self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
+        self.generator = torch.Generator().manual_seed(sub_seed(seed, "rl/actions"))
         self.num_updates = 0
         self._state = AlgorithmState(
             "BEAR",

@@ -50,6 +50,7 @@ from opal_pipeline.rl.modules import (
     polyak,
 )
 from opal_pipeline.rl.sac import build_backbone
+from opal_pipeline.store.keys import sub_seed
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ class CQL:
                 {"params": list(self.log_alpha_prime.parameters()), "lr": config.critic_lr})
         self.optimizer = torch.optim.Adam(groups, fused=True)
         # Sampling noise of the updates; seeded apart from the initialisation stream.
-        self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
+        self.generator = torch.Generator().manual_seed(sub_seed(seed, "rl/actions"))
         self.num_updates = 0
         self._log_uniform_density = act_dim * math.log(0.5)
         self._state = AlgorithmState(

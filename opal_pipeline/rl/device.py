@@ -51,7 +51,3 @@ def to_device(algo: object, device: str) -> str:
                             state[name] = tensor.to(target)
     algo.device = target
     return str(target)
-
-
-def algo_device(algo: object) -> torch.device:
-    return getattr(algo, "device", torch.device("cpu"))

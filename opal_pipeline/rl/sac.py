@@ -43,6 +43,7 @@ from opal_pipeline.rl.modules import (
     polyak,
 )
 from opal_pipeline.rl.modules import ObsNormalizer
+from opal_pipeline.store.keys import sub_seed
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ class SAC:
             groups.append({"params": list(self.log_alpha.parameters()), "lr": config.alpha_lr})
         self.optimizer = torch.optim.Adam(groups, fused=True)
         # Reparameterisation noise of the updates; seeded apart from the initialisation stream.
-        self.generator = torch.Generator().manual_seed(seed + 0x9E3779B9)
+        self.generator = torch.Generator().manual_seed(sub_seed(seed, "rl/actions"))
         self.num_updates = 0
         self._state = AlgorithmState(
             "SAC",

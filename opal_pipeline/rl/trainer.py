@@ -12,6 +12,7 @@ import torch
 
 from opal_pipeline.data.schema import TransitionDataset
 from opal_pipeline.rl.base import Batch, DatasetTensors, OfflineAlgorithm
+from opal_pipeline.store.keys import sub_seed
 
 
 def train(
@@ -81,7 +82,7 @@ def train(
 def minibatch_seed(seed: int) -> int:
     """The trainer seed stages/policy.py gives a policy of init seed `seed` (rl/stacked.py
     seeds each stacked policy's minibatch generator the same way)."""
-    return seed + 1
+    return sub_seed(seed, "rl/minibatches")
 
 
 def refresh_schedule(algo: object):

@@ -23,7 +23,7 @@ from opal_pipeline.data.schema import TransitionDataset, read_parquet
 from opal_pipeline.rl.device import to_device
 from opal_pipeline.rl.registry import make_algorithm, total_updates
 from opal_pipeline.rl.replay import last_transitions
-from opal_pipeline.rl.trainer import train
+from opal_pipeline.rl.trainer import minibatch_seed, train
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, UpdateMeter
 from opal_pipeline.stages.dataset import DATASET_FILE
 from opal_pipeline.stages.params import StageParams, not_keyed
@@ -150,7 +150,7 @@ def run(ctx: StageContext) -> StageOutput:
     n_updates = trainer_updates(p)
     meter = UpdateMeter(ctx, n_updates, p.log_every)  # progress and live series; see UpdateMeter
     history = train(meter.wrap(algo), data, rewards, n_updates=n_updates, batch_size=p.batch_size,
-                    seed=ctx.seed + 1, log_every=p.log_every, device=device)
+                    seed=minibatch_seed(ctx.seed), log_every=p.log_every, device=device)
     meter.unwrap(algo)
     return write_policy(ctx.out, p, data, ctx.seed, algo.state_dict(), history)
 

@@ -27,6 +27,7 @@ from opal_pipeline.preference.reward_models import make_reward_model
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, write_left_out
 from opal_pipeline.stages.dataset import DATASET_FILE, NO_TRUTH
 from opal_pipeline.stages.params import StageParams, keyed_when_set, not_keyed
+from opal_pipeline.store.keys import sub_seed
 
 MODEL_FILE = "model.safetensors"
 MODEL_SPEC_FILE = "model.json"
@@ -130,7 +131,7 @@ def run(ctx: StageContext) -> StageOutput:
     if labeler is None:
         labeler = ctx.labeler_for(dataset_path, p) if ctx.labeler_for else OracleLabeler(
             data.gt_rewards, OracleNoise(**p.oracle) if p.oracle else None)
-    sample = np.random.default_rng(ctx.seed + 3).choice(len(data), min(schedule.correlation_sample, len(data)),
+    sample = np.random.default_rng(sub_seed(ctx.seed, "reward/correlation_sample")).choice(len(data), min(schedule.correlation_sample, len(data)),
                                                         replace=False)
     gt_sample = data.gt_rewards[sample].astype(np.float64) if data.has_truth else None
 

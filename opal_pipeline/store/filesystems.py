@@ -42,7 +42,6 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import time
 import uuid
 from pathlib import Path
@@ -228,7 +227,3 @@ def fetch_verified(remote: RemoteFiles, prefix: str, files: dict[str, dict[str, 
         finally:
             if part.exists():
                 part.unlink()
-
-
-def clear_folder(folder: Path) -> None:
-    shutil.rmtree(folder, ignore_errors=True)

@@ -53,3 +53,11 @@ def test_manifest_records_the_code_that_made_it_and_status_notices_other_code(st
     assert provenance.older_than_this(made) is None
     assert provenance.older_than_this({"version": "0.0.1", "commit": "0" * 40}) == "made by 0.0.1 at 000000000000"
     assert "older" in provenance.older_than_this(None)  # manifests from before made_by
+
+
+def test_sub_seeds_keep_their_fixed_offsets_and_new_purposes_are_derived():
+    from opal_pipeline.store.keys import FIXED_OFFSETS, sub_seed
+
+    assert sub_seed(5, "rl/minibatches") == 6 and sub_seed(5, "reward/scoring") == 7  # artifacts' bytes depend on these
+    assert all(sub_seed(0, purpose) == offset for purpose, offset in FIXED_OFFSETS.items())
+    assert sub_seed(5, "something/new") == derive_seed(5, "something/new") != sub_seed(6, "something/new")
