@@ -36,8 +36,8 @@ def export(
                                                      "(default: protocol, data size, updates, buffer)"),
     command: Optional[str] = typer.Option(None, help="the command that ran the sweep (recorded as provenance)"),
     wall_time: Optional[float] = typer.Option(None, "--wall-time", help="the sweep's wall time in seconds"),
-    commit: Optional[str] = typer.Option(None, help="the commit that ran the sweep, for artifacts whose manifests "
-                                                    "do not record one (default: this checkout's)"),
+    commit: Optional[str] = typer.Option(None, help="the commit that ran the sweep (default: each policy's "
+                                                    "recorded made_by, else this checkout's)"),
 ) -> None:
     """Write the finished cells of a sweep as `<data>/<part>.csv` (+ `.meta.json`)."""
     from opal_pipeline.reporting.collect import collect
@@ -53,7 +53,7 @@ def export(
         _fail(str(err))
     results = collect(sweep, store)
     cpu = cpu_model()
-    rows = rows_from_results(results, part, variant, commit or commit_label(), cpu)
+    rows = rows_from_results(results, part, variant, commit, cpu)
     try:
         path = write_part(rows, data, part)
     except ResultsDataError as err:

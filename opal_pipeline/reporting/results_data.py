@@ -115,8 +115,7 @@ def _queries(cell: CellResult) -> int:
 def rows_from_results(results: SweepResults, part: str, variant: str | None = None,
                       commit: str | None = None, cpu: str | None = None) -> list[ResultRow]:
     """One row per evaluated cell of `results` (cells that did not finish are left out); each
-    row's commit is its policy's recorded one, else `commit` (default: this checkout's)."""
-    commit = commit or commit_label()
+    row's commit is `commit` when given, else its policy's recorded one, else this checkout's."""
     cpu = cpu or cpu_model()
     rows = []
     for cell in results.cells:
@@ -135,7 +134,8 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             rl_updates=s.rl.updates, replay_buffer="" if buffer is None else str(buffer),
             protocol=str(getattr(results.sweep, "protocol", "opal")),
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),
-            dataset_key=cell.cell.nodes.get("dataset", ""), commit=made_at(cell, commit), cpu=cpu))
+            dataset_key=cell.cell.nodes.get("dataset", ""), commit=commit or made_at(cell, commit_label()),
+            cpu=cpu))
     return rows
 
 

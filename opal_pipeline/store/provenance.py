@@ -35,8 +35,10 @@ def commit_label() -> str:
 
 
 def made_by() -> dict[str, str]:
-    """{"version": opal-pipe's version, "commit": commit_label()}: what a manifest records."""
-    return {"version": package_version(), "commit": commit_label()}
+    """{"version": opal-pipe's version, "commit": commit_label()}: what a manifest records,
+    as read when this module was first imported (the code a process runs is the code it
+    loaded at its start, not whatever the checkout holds when an artifact is published)."""
+    return dict(_AT_IMPORT)
 
 
 def older_than_this(recorded: dict | None) -> str | None:
@@ -65,3 +67,6 @@ def user() -> str:
         return getpass.getuser()
     except (KeyError, OSError):  # no passwd entry (some containers)
         return "unknown"
+
+
+_AT_IMPORT = {"version": package_version(), "commit": commit_label()}
