@@ -189,6 +189,19 @@ def read_part(path: Path | str) -> list[ResultRow]:
         return [_parse(path, i, record) for i, record in enumerate(reader, start=2)]
 
 
+def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow]]:
+    """(kept, dropped): one row per (variant, task, method, algorithm, seed, round), the first
+    in part order. Two parts of one table may both train a cell (the sweep adds the `gt`
+    baseline to every part that normalizes by it); counting it twice would narrow its interval."""
+    seen: set[tuple[str, ...]] = set()
+    kept, dropped = [], []
+    for r in rows:
+        cell = (r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round)
+        (dropped if cell in seen else kept).append(r)
+        seen.add(cell)
+    return kept, dropped
+
+
 def read_all(folder: Path | str) -> list[ResultRow]:
     """Every row of every part under `folder`, parts in name order."""
     rows: list[ResultRow] = []

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from opal_pipeline.reporting.results_data import ResultRow, read_all
+from opal_pipeline.reporting.results_data import ResultRow, read_all, unique_cells
 from opal_pipeline.reporting.results_tables import (
     QUERY_METHODS,
     Interval,
@@ -38,6 +38,7 @@ class ResultsBuild:
     tables: list[Table] = field(default_factory=list)
     figures: list[Path] = field(default_factory=list)
     parts: list[dict] = field(default_factory=list)
+    duplicates: list[ResultRow] = field(default_factory=list)  # rows of a cell and seed read earlier
 
 
 def read_meta(data: Path) -> list[dict]:
@@ -101,8 +102,8 @@ def _duration(seconds: float | None) -> str:
 def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) -> ResultsBuild:
     """Every table and figure from the rows under `data`, written under `out`."""
     data, out = Path(data), Path(out)
-    rows = read_all(data)
-    build = ResultsBuild(out, parts=read_meta(data))
+    rows, dropped = unique_cells(read_all(data))
+    build = ResultsBuild(out, parts=read_meta(data), duplicates=dropped)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     build.tables = [*table2(rows), *table1(rows, threshold)]
     accuracy = table3(rows)
@@ -128,6 +129,10 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
              "beside ours. `(outside CI)` marks a paper value outside our 95% bootstrap interval.", "",
              f"{len(rows)} cells in {len(build.parts)} parts; {n_scored} with a normalized score.", ""]
     lines += _parts_section(build.parts, rows)
+    if build.duplicates:
+        lines += [f"{len(build.duplicates)} rows repeat a cell and seed already read from an earlier part and are left "
+                  "out of the tables: " + ", ".join(sorted({f"{r.part}: {r.task}/{r.method}/seed{r.seed}"
+                                                            for r in build.duplicates})) + ".", ""]
     for table in build.tables:
         lines += [f"## {table.title}", "", table.markdown(), ""]
         if table.note:

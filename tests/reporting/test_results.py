@@ -123,3 +123,16 @@ def test_a_tiny_sweep_exports_its_cells_and_rebuilds(tmp_path):
     assert "| tiny | complete |" in index and "opal-pipe sweep workflows/tiny.yaml" in index
     bad = runner.invoke(app, ["results", "build", "--data", str(tmp_path / "nowhere")])
     assert bad.exit_code == 2 and "no such folder" in bad.output
+
+
+def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
+    from dataclasses import replace
+
+    first = [row("gt", s, 100.0 + s) for s in range(3)] + [row("random", s, 60.0) for s in range(3)]
+    second = [replace(r, part="q", raw_return=0.0) for r in first if r.method == "gt"]  # the same cells again
+    write_part(first, tmp_path / "data", "a")
+    write_part(second, tmp_path / "data", "b")
+    build = build_results(tmp_path / "data", tmp_path / "out")
+    assert len(build.duplicates) == 3 and {r.part for r in build.duplicates} == {"q"}
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "3 rows repeat a cell and seed" in index and "101.0 [100.0, 102.0]" in index  # part a's GT only
