@@ -21,7 +21,7 @@ def test_tiny_table1_runs_and_bc_ignores_the_reward(store):
     assert "| maze2d-umaze (bc) |" in result.degradation_table
     # BC never reads the reward and every variant starts from the same seed: identical policies.
     bc = [json.loads((store / "artifacts/policy" / k / "manifest.json").read_text())
-          for k, n in result.dag.nodes.items() if n.stage == "policy" and n.params["algorithm"] == "bc"]
+          for k, n in result.dag.nodes.items() if n.stage == "policy" and n.params.algorithm == "bc"]
     assert len(bc) == 3 and len({m["files"]["policy.safetensors"]["sha256"] for m in bc}) == 1
 
 
