@@ -114,14 +114,15 @@ def _queries(cell: CellResult) -> int:
 
 def rows_from_results(results: SweepResults, part: str, variant: str | None = None,
                       commit: str | None = None, cpu: str | None = None) -> list[ResultRow]:
-    """One row per evaluated cell of `results` (cells that did not finish are left out); each
+    """One row per evaluated cell of `results`, and per cell whose reward model finished (a
+    `--until reward` part: raw_return nan, Table 3 only); other cells are left out. Each
     row's commit is `commit` when given, else its policy's recorded one, else this checkout's."""
     cpu = cpu or cpu_model()
     rows = []
     for cell in results.cells:
         e = cell.experiment
-        if not math.isfinite(cell.raw_return):
-            continue
+        if not math.isfinite(cell.raw_return) and "reward" not in cell.artifacts:
+            continue  # neither evaluated nor a finished reward model (a reward-only part gives Table 3 rows)
         s = e.settings
         buffer = getattr(s.rl, "replay_buffer", None)
         rows.append(ResultRow(

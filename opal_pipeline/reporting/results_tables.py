@@ -117,7 +117,7 @@ def table2(rows: list[ResultRow]) -> list[Table]:
     """One Table 2 per (variant, algorithm): task rows, query-method columns, normalized."""
     scores = normalized_scores(rows)
     paper = paper_values()
-    last = [r for r in rows if not r.round]
+    last = [r for r in rows if not r.round and math.isfinite(scores[r])]  # reward-only rows: Table 3 alone
     tables = []
     for (variant, algorithm), group in _groups(last, "variant", "algorithm").items():
         methods = [m for m in QUERY_METHODS if any(r.method == m for r in group)]
@@ -213,7 +213,7 @@ def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], dict[s
     that trained a policy, for the query methods."""
     scores = normalized_scores(rows)
     curves: dict[tuple[str, str, str], dict[str, list[tuple[int, Interval]]]] = {}
-    learned = [r for r in rows if r.method in QUERY_METHODS]
+    learned = [r for r in rows if r.method in QUERY_METHODS and math.isfinite(scores[r])]
     for key, group in _groups(learned, "variant", "task", "algorithm").items():
         by_method: dict[str, list[tuple[int, Interval]]] = {}
         for (method,), cells in _groups(group, "method").items():

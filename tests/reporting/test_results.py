@@ -136,3 +136,14 @@ def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
     assert len(build.duplicates) == 3 and {r.part for r in build.duplicates} == {"q"}
     index = (tmp_path / "out" / "index.md").read_text()
     assert "3 rows repeat a cell and seed" in index and "101.0 [100.0, 102.0]" in index  # part a's GT only
+
+
+def test_reward_only_rows_feed_table3_and_no_score_table(tmp_path):
+    rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 60.0, acc5=0.8) for s in range(2)]
+    rows += [row("random", s, float("nan"), variant="w", acc5=0.7 + 0.1 * s, reward_key=f"w{s}") for s in range(2)]
+    write_part(rows, tmp_path / "data", "mixed")
+    build = build_results(tmp_path / "data", tmp_path / "out")
+    titles = [t.title for t in build.tables]
+    assert not any(t.startswith("Table 2") and ", w:" in t for t in titles)  # nothing scored in variant w
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "| w | maze2d-umaze | 5 | 0.750 [0.700, 0.800]" in index
