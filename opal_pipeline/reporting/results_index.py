@@ -12,12 +12,14 @@ Each part's provenance (command, wall time, compute time, CPU, commit) is the si
 
 from __future__ import annotations
 
+import csv
+
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from opal_pipeline.reporting.results_data import ResultRow, read_all, unique_cells
+from opal_pipeline.reporting.results_data import ResultRow, ResultsDataError, read_all, unique_cells
 from opal_pipeline.reporting.results_tables import (
     QUERY_METHODS,
     Interval,
@@ -93,6 +95,51 @@ def _parts_section(parts: list[dict], rows: list[ResultRow]) -> list[str]:
     return lines + [""]
 
 
+PLAN_FILE = "plan.csv"
+"""<out>/plan.csv: the rows the results should hold (issue 16), each with why it is missing
+when no part has it: table (1, 2, 3 or curve: cells trained on an earlier round), task,
+algorithm, protocol, dataset_steps, rl_updates, replay_buffer ('' = all data; '*' in any
+of these = any value), why_missing."""
+
+
+def _plan_section(plan_path: Path, rows: list[ResultRow]) -> list[str]:
+    """Each planned row, done (with its seeds and parts) or not run (and why), from the rows."""
+    if not plan_path.is_file():
+        return []
+    columns = ("table", "task", "algorithm", "protocol", "dataset_steps", "rl_updates", "replay_buffer", "why_missing")
+    with plan_path.open(newline="") as handle:
+        plan = list(csv.DictReader(handle))
+    for line, item in enumerate(plan, start=2):
+        missing = [c for c in columns if item.get(c) is None]
+        if missing or None in item:
+            raise ResultsDataError(f"{plan_path}:{line}: expected the {len(columns)} fields {', '.join(columns)}; "
+                                   + (f"'{missing[0]}' is missing" if missing else "the line has extra fields "
+                                      "(quote a why_missing that holds a comma)"))
+    lines = ["## Rows planned and done", "", f"From `{plan_path.name}`; a row is done when a part holds its cells "
+             "at its scale.", "", "| table | task | algorithm | scale | status |", "|---|---|---|---|---|"]
+    for item in plan:
+        match = [r for r in rows if all(item[name] in ("*", str(getattr(r, name))) for name in
+                                        ("task", "algorithm", "protocol", "dataset_steps", "rl_updates", "replay_buffer"))]
+        if item["table"] == "curve":
+            match = [r for r in match if r.round and math.isfinite(r.raw_return)]
+        elif item["table"] == "3":
+            match = [r for r in match if math.isfinite(r.heldout_accuracy_10)]
+        elif item["table"] == "1":
+            match = [r for r in match if r.method in ("gt", "avg", "zero") and math.isfinite(r.raw_return)]
+        else:
+            match = [r for r in match if r.method in QUERY_METHODS and math.isfinite(r.raw_return)]
+        seeds = sorted({r.seed for r in match})
+        parts = ", ".join(sorted({r.part for r in match}))
+        status = (f"done: {len(seeds)} seeds ({parts})" if match else f"not run: {item['why_missing']}")
+        buffer = (f"last {int(item['replay_buffer']):,}" if item["replay_buffer"].isdigit()
+                  else {"": "all data", "*": "any buffer"}.get(item["replay_buffer"], item["replay_buffer"]))
+        steps = f"{int(item['dataset_steps']):,}" if item["dataset_steps"].isdigit() else "any number of"
+        updates = f"{int(item['rl_updates']):,}" if item["rl_updates"].isdigit() else "any"
+        scale = f"{item['protocol']}, {steps} transitions, {updates} RL updates, {buffer}"
+        lines.append(f"| {item['table']} | {item['task']} | {item['algorithm']} | {scale} | {status} |")
+    return lines + [""]
+
+
 def _duration(seconds: float | None) -> str:
     if seconds is None or not math.isfinite(seconds):
         return "not recorded"
@@ -129,6 +176,7 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
              "beside ours. `(outside CI)` marks a paper value outside our 95% bootstrap interval.", "",
              f"{len(rows)} cells in {len(build.parts)} parts; {n_scored} with a normalized score.", ""]
     lines += _parts_section(build.parts, rows)
+    lines += _plan_section(build.out / PLAN_FILE, rows)
     if build.duplicates:
         lines += [f"{len(build.duplicates)} rows repeat a cell and seed already read from an earlier part and are left "
                   "out of the tables: " + ", ".join(sorted({f"{r.part}: {r.task}/{r.method}/seed{r.seed}"

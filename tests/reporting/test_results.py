@@ -147,3 +147,20 @@ def test_reward_only_rows_feed_table3_and_no_score_table(tmp_path):
     assert not any(t.startswith("Table 2") and ", w:" in t for t in titles)  # nothing scored in variant w
     index = (tmp_path / "out" / "index.md").read_text()
     assert "| w | maze2d-umaze | 5 | 0.750 [0.700, 0.800]" in index
+
+
+def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
+    rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 60.0) for s in range(2)]
+    write_part(rows, tmp_path / "data", "demo")
+    (tmp_path / "out").mkdir()
+    plan = tmp_path / "out" / "plan.csv"
+    plan.write_text("table,task,algorithm,protocol,dataset_steps,rl_updates,replay_buffer,why_missing\n"
+                    "2,maze2d-umaze,awr,paper,1000,10,,\n"
+                    "2,maze2d-medium,awr,paper,2000000,400,50000,\"too long here, by far\"\n")
+    build_results(tmp_path / "data", tmp_path / "out")
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | done: 2 seeds (p) |" in index
+    assert "not run: too long here, by far" in index
+    plan.write_text("table,task\n2,maze2d-umaze\n")
+    with pytest.raises(ResultsDataError, match=r"plan.csv:2: expected the 8 fields .* 'algorithm' is missing"):
+        build_results(tmp_path / "data", tmp_path / "out")
