@@ -17,7 +17,7 @@ from opal_pipeline.orchestration.dag import Dag
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.reporting.collect import cell_scores, collect
 from opal_pipeline.store.keys import canonical_json
-from opal_pipeline.tracking.base import Tracker
+from opal_pipeline.tracking.base import NullTracker, Tracker
 
 DONE = ("computed", "cached")
 
@@ -61,7 +61,7 @@ def summarize(sweep: SweepConfig, result: SweepResult, tracker: Tracker, store_r
     for cell, score in zip(dag.cells, result.scores):
         metrics = {"eval/return": score.raw_return, "eval/normalized_score": score.normalized}
         tracker.log_cell_metrics(cell.nodes["evaluate"], {k: v for k, v in metrics.items() if math.isfinite(v)})
-    if store_root is not None:
+    if store_root is not None and not isinstance(tracker, NullTracker):  # figures only go to a tracker
         _attach_figures(sweep, result, tracker, store_root)
     for cell in dag.cells:
         ok = all(k in outcomes and outcomes[k].status in DONE for k in (*cell.nodes.values(), cell.random_eval)
