@@ -49,6 +49,25 @@ NEEDS_DATA = "needs data: supply a Minari/D4RL file via dataset.path"
 
 
 @dataclass(frozen=True)
+class TaskView:
+    """How the labeling page and the report show a task, declared by the task (no caller
+    branches on family names): `kind` maze (a map: `maze` names the layout, `goal` whether
+    it has a goal to draw, `blocked` (row, col) cells it forbids), clip (MuJoCo frames of
+    `env_id`), cartpole (drawn), or series (plots of the observations)."""
+
+    kind: str = "series"
+    maze: str = ""
+    goal: bool = False
+    blocked: tuple[tuple[int, int], ...] = ()
+    env_id: str = ""
+
+    @property
+    def has_clips(self) -> bool:
+        """Whether a report can render this task's rollouts (MuJoCo frames or the CartPole drawing)."""
+        return self.kind in ("clip", "cartpole")
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """name: as used in workflows; generate(steps, seed, action_noise) -> dataset whose
     gt_rewards are this task's score; make_env(seed) -> a gymnasium env with flat float32
@@ -59,7 +78,7 @@ class TaskSpec:
     make_controller: () -> controller(obs (D,)) -> action (A,), a hand-written reference
     policy (one per episode), or None; needs_data: the data cannot be generated here.
     make_env is None for an inline task with ``env: none`` (nothing evaluates its policies;
-    see ``has_env``)."""
+    see ``has_env``); view: how the page and the report show it (TaskView)."""
 
     name: str
     family: str
@@ -74,6 +93,7 @@ class TaskSpec:
     reference_scores: dict[str, float] = field(default_factory=dict)
     make_controller: Callable[[], Callable[[np.ndarray], np.ndarray]] | None = None
     needs_data: bool = False
+    view: TaskView = TaskView()
 
     @property
     def has_env(self) -> bool:
@@ -121,13 +141,14 @@ def _maze_task(name: str, maze: str, description: str, reference: dict[str, floa
         gt_score=lambda obs, act, nxt: spec.gt_reward(nxt),
         reference_scores=reference,
         make_controller=controller,
+        view=TaskView("maze", maze=maze, goal=True),
     )
 
 
 def _scored_maze_task(name: str, maze: str, family: str, description: str, score: Score,
                       controller: Callable[[], Callable[[np.ndarray], np.ndarray]],
                       episode_steps: int, defaults: dict[str, Any],
-                      reference: dict[str, float]) -> TaskSpec:
+                      reference: dict[str, float], view: TaskView) -> TaskSpec:
     """A PointMaze task on `maze`'s random-goal data whose ground truth is `score`."""
     from opal_pipeline.data import maze2d
 
@@ -146,7 +167,7 @@ def _scored_maze_task(name: str, maze: str, family: str, description: str, score
         source="generated: PointMaze waypoint controller to random goals (D4RL recipe)",
         generate=generate, make_env=make_env, episode_steps=episode_steps, defaults=defaults,
         data_recipe=f"pointmaze-{maze}-{MAZE_RECIPE}", gt_score=score,
-        reference_scores=reference, make_controller=controller,
+        reference_scores=reference, make_controller=controller, view=view,
     )
 
 
@@ -162,6 +183,7 @@ def _constrained_task() -> TaskSpec:
         "PointMaze medium: reach the goal, never enter the constraint cell (3, 3) (penalty 1/step)",
         behaviours.constrained_medium_score, controller, maze2d.MAZES["medium"].episode_length,
         MAZE_REWARD_DEFAULTS, {"random": 39.473, "controller": 487.27},
+        TaskView("maze", maze="medium", goal=True, blocked=tuple(tuple(c) for c in behaviours.CONSTRAINT_CELLS)),
     )
 
 
@@ -171,7 +193,7 @@ def _open_maze_task(behaviour: str, description: str, reference: dict[str, float
     return _scored_maze_task(
         f"open-maze-{behaviour}", "open", "open-maze", description,
         behaviours.OPEN_MAZE_SCORES[behaviour], lambda: behaviours.behaviour_controller(behaviour),
-        OPEN_MAZE_EPISODE_STEPS, OPEN_MAZE_DEFAULTS, reference,
+        OPEN_MAZE_EPISODE_STEPS, OPEN_MAZE_DEFAULTS, reference, TaskView("maze", maze="open"),
     )
 
 
@@ -194,6 +216,7 @@ def _locomotion_task(name: str, task: str, description: str, reference: dict[str
         defaults=MUJOCO_REWARD_DEFAULTS,
         data_recipe=f"{task}-random",
         reference_scores=reference,
+        view=TaskView("clip", env_id=env_id),
     )
 
 
@@ -211,6 +234,7 @@ def _cartpole_task(behaviour: str, description: str, reference: dict[str, float]
         data_recipe="cartpole-open-random",
         gt_score=score,
         reference_scores=reference,
+        view=TaskView("cartpole"),
     )
 
 
@@ -237,6 +261,7 @@ def _behaviour_task(task: str, level: str, description: str) -> TaskSpec:
         defaults={**MUJOCO_REWARD_DEFAULTS, "dataset": {"steps": D4RL_LEVEL_STEPS[level]}},
         data_recipe=f"{task}-{level}@{behaviour_library.content_tag(task, level)}",
         reference_scores=behaviour_library.reference_scores(task),
+        view=TaskView("clip", env_id=spec.env_id),
     )
 
 

@@ -1,4 +1,4 @@
-"""What the page shows for one snippet, by task family.
+"""What the page shows for one snippet, by the task's declared view (data/tasks.TaskView).
 
 * maze and open-maze tasks: the snippet's path (x, y of next_observations) over the maze map,
   in map units (one cell = 1, row 0 at the top), with the start and the end marked;
@@ -82,23 +82,13 @@ def open_view(path: Path | str, task: str = "") -> DatasetView:
 
 
 def view_kind(task: str) -> tuple[str, str, str]:
-    """(kind, maze name, env id) for a task name ('' or unknown -> series)."""
+    """(kind, maze name, env id) for a task name, as its TaskView declares ('' or unknown -> series)."""
     from opal_pipeline.data.tasks import TASKS
 
     spec = TASKS.get(task)
     if spec is None:
         return "series", "", ""
-    if spec.family in ("maze2d", "open-maze") and spec.data_recipe.startswith("pointmaze-"):
-        return "maze", spec.data_recipe.split("-")[1], ""
-    if spec.family == "mujoco":
-        from opal_pipeline.data.mujoco_random import LOCOMOTION
-
-        name = spec.data_recipe.removesuffix("-random")
-        if name in LOCOMOTION:
-            return "clip", "", LOCOMOTION[name].env_id
-    if spec.family == "cartpole":
-        return "cartpole", "", ""
-    return "series", "", ""
+    return spec.view.kind, spec.view.maze, spec.view.env_id
 
 
 def maze_scene(maze: str, task: str) -> dict[str, Any]:
@@ -110,14 +100,12 @@ def maze_scene(maze: str, task: str) -> dict[str, Any]:
     spec = get_maze(maze)
     rows, cols = spec.shape
     walls = [[r, c] for r in range(rows) for c in range(cols) if spec.maze_map[r][c] == 1]
-    family = TASKS[task].family if task in TASKS else ""
+    view = TASKS[task].view if task in TASKS else None
     scene: dict[str, Any] = {"rows": rows, "cols": cols, "walls": walls, "goal": None, "blocked": []}
-    if family == "maze2d":
+    if view is not None and view.goal:
         scene["goal"] = list(spec.goal_cell)
-    if task == "maze2d-medium-constrained":
-        from opal_pipeline.data.behaviours import CONSTRAINT_CELLS
-
-        scene["blocked"] = [list(c) for c in CONSTRAINT_CELLS]
+    if view is not None:
+        scene["blocked"] = [list(c) for c in view.blocked]
     return scene
 
 

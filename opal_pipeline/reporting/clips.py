@@ -22,7 +22,6 @@ from opal_pipeline.reporting.items import Item, slug
 from opal_pipeline.reporting.style import figure_rgb, new_figure
 from opal_pipeline.reporting.trajectories import best_cell, policy_of, rendered_rollout
 
-CLIP_FAMILIES = ("cartpole", "mujoco")
 MAX_FRAMES = 100
 FPS = 20
 SECTION = "policy clips"
@@ -76,7 +75,7 @@ def clip(results: SweepResults, task: str, method: str, out: Path) -> Item:
         return Item(SECTION, title, note="policy missing")
     act = policy_of(cell).act
     steps = min(cell.experiment.settings.evaluation.max_steps or spec.episode_steps, spec.episode_steps)
-    if spec.family == "cartpole":
+    if spec.view.kind == "cartpole":
         render = CartPoleDrawer(f"{title} (seed {cell.experiment.seed})")
         every = max(1, steps // MAX_FRAMES)
     else:
@@ -101,7 +100,7 @@ def clip(results: SweepResults, task: str, method: str, out: Path) -> Item:
 def clips(results: SweepResults, out: Path) -> list[Item]:
     items = []
     for task in dict.fromkeys(c.experiment.task for c in results.cells):
-        if get_task(results.sweep.task_ref(task)).family not in CLIP_FAMILIES:  # inline tasks: no clips
+        if not get_task(results.sweep.task_ref(task)).view.has_clips:  # e.g. inline tasks: no clips
             continue
         items += [clip(results, task, method, out) for method in results.columns]
     return items

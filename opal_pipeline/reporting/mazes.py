@@ -29,7 +29,6 @@ from opal_pipeline.reporting.trajectories import best_cell, policy_of, rollouts
 from opal_pipeline.stages.dataset import DATASET_FILE
 from opal_pipeline.stages.reward import LABELS_FILE, load_reward_model
 
-MAZE_FAMILIES = ("maze2d", "open-maze")
 GRID = 100  # heat map bins per axis over the whole map
 MAX_QUERIES = 10
 BIN_PER_METRE = 5  # bins of 0.2 m for the dataset-mean heat maps
@@ -37,9 +36,9 @@ ROLLOUT_EPISODES = 8
 
 
 def maze_of(task: str | dict) -> MazeSpec | None:
-    """The MazeSpec a maze task's evaluation env runs on (None for other families)."""
+    """The MazeSpec a maze task's evaluation env runs on (None for a task not shown as a maze)."""
     spec = get_task(task)
-    if spec.family not in MAZE_FAMILIES:
+    if spec.view.kind != "maze":
         return None
     env = spec.make_env(None)
     try:
@@ -173,7 +172,7 @@ def heat_maps(results: SweepResults, task: str, maze: MazeSpec, out: Path, data:
     if not learned:
         return [Item(section, title, note="; ".join(notes) or "no reward model in the store")]
     fig = new_figure(3.6 * len(panels), 3.4 if maze.shape[0] <= maze.shape[1] else 4.2)
-    goal = get_task(task).family == "maze2d"
+    goal = get_task(task).view.goal
     for i, (name, image) in enumerate(panels):
         _panel(fig, fig.add_subplot(1, len(panels), i + 1), image, maze, name, goal)
     fig.suptitle(title + ("\nat rest (zero velocity)" if at_rest else
@@ -186,7 +185,7 @@ def heat_maps(results: SweepResults, task: str, maze: MazeSpec, out: Path, data:
 def query_paths(results: SweepResults, task: str, maze: MazeSpec, out: Path, data: DataCache) -> list[Item]:
     items = []
     section = "chosen queries"
-    goal = get_task(task).family == "maze2d"
+    goal = get_task(task).view.goal
     for method in results.sweep.methods:
         title = f"{task} / {method}: active queries (preferred blue, other red)"
         cell = _first_seed(results, task, method, "reward")
@@ -245,7 +244,7 @@ def rollout_paths(results: SweepResults, task: str, maze: MazeSpec, out: Path) -
     fig = new_figure(3.0 * len(panels), 3.2 if maze.shape[0] <= maze.shape[1] else 3.8)
     for i, (method, cell, paths) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), i + 1)
-        draw_maze(ax, maze, goal=spec.family == "maze2d")
+        draw_maze(ax, maze, goal=spec.view.goal)
         for k, path in enumerate(paths):
             c = f"C{k % 10}"
             ax.plot(path.observations[:, 0], path.observations[:, 1], "-", color=c, lw=1.2, alpha=0.85, zorder=3)

@@ -209,3 +209,24 @@ def test_cartpole_generation_rounds_to_whole_runs_and_lets_the_pole_swing():
     assert data.timeouts.sum() == 5 and not data.terminals.any()
     np.testing.assert_allclose(np.hypot(data.observations[:, 2], data.observations[:, 3]), 1.0, atol=1e-5)
     assert (data.observations[:, 2] < 0).any()  # the pole falls below the track
+
+
+def test_every_task_declares_how_it_is_shown():
+    from opal_pipeline.data.maze2d import get_maze
+    from opal_pipeline.data.tasks import TASKS
+    from opal_pipeline.labeling.views import view_kind
+
+    kinds = {}
+    for name, spec in TASKS.items():
+        view = spec.view
+        assert view.kind in ("maze", "clip", "cartpole", "series"), name
+        if view.kind == "maze":
+            get_maze(view.maze)  # a layout the maze code knows
+        if view.kind == "clip":
+            assert view.env_id.endswith("-v5"), name
+        kinds[name] = view_kind(name)[0]
+    assert kinds["maze2d-umaze"] == "maze" and TASKS["maze2d-umaze"].view.goal
+    assert kinds["open-maze-top"] == "maze" and not TASKS["open-maze-top"].view.goal  # no goal to draw
+    assert TASKS["maze2d-medium-constrained"].view.blocked
+    assert kinds["halfcheetah-random"] == kinds["hopper-medium"] == "clip"  # D4RL levels too, not only random
+    assert kinds["cartpole-balance"] == "cartpole"
