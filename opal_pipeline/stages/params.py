@@ -20,6 +20,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from opal_pipeline.config.validate import as_dict
+
 KEYED = "keyed"
 WHEN_SET = "keyed_when_set"
 
@@ -36,17 +38,6 @@ def keyed_when_set(default: Any = None) -> Any:
     return field(default=default, metadata={WHEN_SET: True})
 
 
-def plain(value: Any) -> Any:
-    """JSON-able data of a value: dataclasses become dicts, tuples lists."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: plain(v) for k, v in value.items()}
-    return value
-
-
 @dataclass(frozen=True)
 class StageParams:
     """Base of every stage's params (a frozen dataclass)."""
@@ -58,7 +49,7 @@ class StageParams:
             value = getattr(self, f.name)
             if not f.metadata.get(KEYED, True) or (f.metadata.get(WHEN_SET) and value is None):
                 continue
-            out[f.name] = plain(value)
+            out[f.name] = as_dict(value)
         return out
 
     @classmethod
