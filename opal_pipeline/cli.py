@@ -10,22 +10,14 @@ from typing import List, Optional
 
 import typer
 
+from opal_pipeline.cli_common import SET_OPTION, STORE_OPTION, STORE_URI_OPTION, TRACKING_OPTION, fail
 from opal_pipeline.config.yaml_source import ConfigError
 from opal_pipeline.data.schema import DatasetError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="OPAL: offline preference-based apprenticeship learning as a resumable Ray DAG.")
 
-STORE_OPTION = typer.Option(Path("stores"), "--store", help="artifact store folder (also holds the MLflow DB)")
-STORE_URI_OPTION = typer.Option("stores", "--store", help="artifact store: a folder (also holds the MLflow DB), or a URI "
-                                "every node can reach (s3://, gs://, hdfs://, file://)")
-TRACKING_OPTION = typer.Option(None, "--tracking-uri", help="MLflow tracking URI (default: SQLite in the store)")
-SET_OPTION = typer.Option(None, "--set", help="override a workflow key: --set reward.rounds=5 (repeatable)")
 
-
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(2)
 
 
 def _load(workflow: Path, overrides: Optional[List[str]]):
@@ -34,7 +26,7 @@ def _load(workflow: Path, overrides: Optional[List[str]]):
     try:
         return load_sweep(workflow, overrides or [])
     except ConfigError as err:
-        _fail(str(err))
+        fail(str(err))
 
 
 class ExecutorKind(str, Enum):
@@ -115,15 +107,15 @@ def audit(
 
     is_task = dataset in TASKS
     if not is_task and not Path(dataset).exists():
-        _fail(f"{dataset}: no such file or folder")
+        fail(f"{dataset}: no such file or folder")
     task_name = dataset if is_task else task
     if task_name is None:
         try:
             task_name = file_task(dataset)  # what `datasets build` / `ingest` recorded, or Minari's env_spec
         except DatasetError as err:
-            _fail(str(err))
+            fail(str(err))
     if task_name is None:
-        _fail(f"'{dataset}' is not a task name ({', '.join(sorted(TASKS))}) and records no task; for a dataset "
+        fail(f"'{dataset}' is not a task name ({', '.join(sorted(TASKS))}) and records no task; for a dataset "
               f"file, name the task whose environment evaluates it with --task")
     try:
         mapping = {"name": f"audit-{Path(dataset).stem if not is_task else dataset}", "tasks": [task_name],
@@ -131,13 +123,13 @@ def audit(
                    "algorithms": [a.strip() for a in algorithms.split(",") if a.strip()],
                    "seeds": [int(s) for s in seeds.split(",") if s.strip()]}
     except ValueError:
-        _fail(f"--seeds: got '{seeds}'; expected comma-separated integers, e.g. 0,1,2")
+        fail(f"--seeds: got '{seeds}'; expected comma-separated integers, e.g. 0,1,2")
     if not is_task:
         mapping["dataset"] = {"path": str(Path(dataset).resolve())}
     try:
         config = sweep_from_mapping(mapping, Path(f"<audit {dataset}>"), set_ or [])
     except ConfigError as err:
-        _fail(str(err))
+        fail(str(err))
     _run(config, store, tracking_uri, executor.value, address, no_tracking, threshold=threshold, overrides=set_ or [])
 
 
@@ -169,7 +161,7 @@ def _run(config, store: str | Path, tracking_uri: Optional[str], executor: str, 
 
     remote_store = is_uri(str(store))
     if remote_store and not (tracking_uri or no_tracking):
-        _fail(f"--store {store}: a store URI needs --tracking-uri (an MLflow server, e.g. http://HOST:5000) "
+        fail(f"--store {store}: a store URI needs --tracking-uri (an MLflow server, e.g. http://HOST:5000) "
               f"or --no-tracking; the default SQLite database lives in a local store folder")
     if not remote_store:
         store = Path(store)
@@ -194,7 +186,7 @@ def _run(config, store: str | Path, tracking_uri: Optional[str], executor: str, 
         result = run_sweep(config, str(store), tracker, executor=executor, address=address,
                            degradation_threshold=threshold, until=until, overrides=overrides or [], view=_view())
     except DatasetError as err:
-        _fail(str(err))
+        fail(str(err))
     typer.echo("")
     typer.echo(f"normalized score (GT-reward {', '.join(config.algorithms)} = 100, random policy = 0), mean ± std over seeds:")
     typer.echo(result.table)

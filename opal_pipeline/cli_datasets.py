@@ -13,13 +13,10 @@ from typing import Optional
 
 import typer
 
+from opal_pipeline.cli_common import fail
 from opal_pipeline.data.loading import load_any, provenance_of
 from opal_pipeline.data.schema import DatasetError, TransitionDataset, write_parquet
 
-
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(2)
 
 
 def write_atomic(data: TransitionDataset, out: Path, provenance: dict | None = None) -> None:
@@ -73,10 +70,10 @@ def build_dataset(
     try:
         spec = get_task(task)
     except ValueError as err:
-        _fail(str(err))
+        fail(str(err))
     n = steps if steps is not None else spec.default_steps
     if n <= 0:
-        _fail(f"--steps: got {n}; expected a positive number")
+        fail(f"--steps: got {n}; expected a positive number")
     start = time.perf_counter()
     try:
         data = _generate(spec, n, seed, action_noise, store if train_behaviour else None)
@@ -85,7 +82,7 @@ def build_dataset(
                                  "source": f"opal-pipe datasets build {task} --steps {n} --seed {seed} "
                                            f"--action-noise {action_noise}"})
     except DatasetError as err:
-        _fail(str(err))
+        fail(str(err))
     typer.echo(f"{out}: {_summary(data)} ({len(data) / max(elapsed, 1e-9):,.0f} transitions/s)")
 
 
@@ -115,13 +112,13 @@ def ingest(
     from opal_pipeline.data.tasks import TASKS
 
     if task is not None and task not in TASKS:
-        _fail(f"--task: unknown task '{task}'; expected one of {', '.join(sorted(TASKS))}")
+        fail(f"--task: unknown task '{task}'; expected one of {', '.join(sorted(TASKS))}")
     try:
         data = load_any(path)
         recorded = task if task is not None else file_task(path)
         write_atomic(data, out, provenance_of(path, recorded, task and (TASKS[task].data_recipe or task)))
     except DatasetError as err:
-        _fail(str(err))
+        fail(str(err))
     typer.echo(f"{out}: {_summary(data)}")
 
 

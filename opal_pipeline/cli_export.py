@@ -16,7 +16,7 @@ from typing import List, Optional
 
 import typer
 
-from opal_pipeline.cli_datasets import _fail
+from opal_pipeline.cli_common import fail
 from opal_pipeline.config.yaml_source import ConfigError
 from opal_pipeline.data.schema import DatasetError
 
@@ -33,15 +33,15 @@ def _cell_artifacts(sweep, store: Path, cell_name: str):
     cell = cells.get(cell_name)
     learned = sorted(name for name, c in cells.items() if "relabel" in c.nodes)
     if cell is None:
-        _fail(f"--cell: no cell '{cell_name}' in {sweep.source}; cells with a learned reward: {', '.join(learned)}")
+        fail(f"--cell: no cell '{cell_name}' in {sweep.source}; cells with a learned reward: {', '.join(learned)}")
     if "relabel" not in cell.nodes:
-        _fail(f"--cell: '{cell_name}' trains on the baseline reward '{cell.experiment.method}', not a learned "
+        fail(f"--cell: '{cell_name}' trains on the baseline reward '{cell.experiment.method}', not a learned "
               f"one; cells with a learned reward: {', '.join(learned)}")
     opened = {}
     for stage in ("dataset", "reward", "relabel"):
         opened[stage] = ArtifactStore(store).open(stage, cell.nodes[stage])
         if opened[stage] is None:
-            _fail(f"{store}: the {stage} stage of '{cell_name}' has not run (no artifact {cell.nodes[stage][:12]}); "
+            fail(f"{store}: the {stage} stage of '{cell_name}' has not run (no artifact {cell.nodes[stage][:12]}); "
                   f"run `opal-pipe sweep {sweep.source} --until relabel --store {store}` first")
     return cell, opened
 
@@ -61,19 +61,19 @@ def export(
     from opal_pipeline.export.datasets import FORMATS
 
     if what not in WHATS:
-        _fail(f"--what: got '{what}'; expected one of {', '.join(WHATS)}")
+        fail(f"--what: got '{what}'; expected one of {', '.join(WHATS)}")
     if what == "dataset" and fmt not in FORMATS:
-        _fail(f"--format: got '{fmt}'; expected one of {', '.join(FORMATS)}")
+        fail(f"--format: got '{fmt}'; expected one of {', '.join(FORMATS)}")
     try:
         sweep = load_sweep(workflow, set_ or [])
     except ConfigError as err:
-        _fail(str(err))
+        fail(str(err))
     found, artifacts = _cell_artifacts(sweep, store, cell)
     try:
         written = (_export_reward_model if what == "reward-model" else _export_dataset)(
             sweep, found, artifacts, fmt, out, dataset_id)
     except (DatasetError, FileExistsError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     typer.echo(f"{written}: {what} of {cell}" + (f" ({fmt})" if what == "dataset" else " (TorchScript)"))
 
 

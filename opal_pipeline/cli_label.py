@@ -24,10 +24,7 @@ from typing import List, Optional
 
 import typer
 
-
-def _fail(message: str, code: int = 2) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(code)
+from opal_pipeline.cli_common import fail
 
 
 def _alive(pid: int) -> bool:
@@ -90,14 +87,14 @@ def register(app: typer.Typer) -> None:
         try:
             sweep = load_sweep(workflow, overrides)
         except ConfigError as err:
-            _fail(str(err))
+            fail(str(err))
         if same_as is not None:
             _label_same_as(sweep, store, same_as, sweep.labeling.port if port is None else port, open_browser)
             return
         if not offline:
             found = running_labeler(store)
             if found is None:
-                _fail(f"no labeler is running for the store {store.resolve()}: start the sweep "
+                fail(f"no labeler is running for the store {store.resolve()}: start the sweep "
                       f"(labeler: human), or label its query pools now with --offline", code=1)
             url, progress = found
             typer.echo(f"labeler: {url}\n{_describe(progress)}")
@@ -150,7 +147,7 @@ def _serve(service, jobs: list, open_browser: bool, headline: str) -> bool:
     finally:
         service.close()
     if errors and not interrupted:
-        _fail("; ".join(errors), code=1)
+        fail("; ".join(errors), code=1)
     return not interrupted
 
 
@@ -163,12 +160,12 @@ def _label_same_as(sweep, store: Path, other: str, port: int, open_browser: bool
 
     me = sweep.labeling.annotator
     if me == other:
-        _fail(f"--same-queries-as {other!r}: that is the annotator answering (set --annotator to someone else)")
+        fail(f"--same-queries-as {other!r}: that is the annotator answering (set --annotator to someone else)")
     path = labels_dir(store) / ANSWERS_FILE
     answers = AnswerStore(path).all(other, sweep.instruction) if path.is_file() else []
     answers = [a for a in answers if Path(a.dataset_path).is_file()]
     if not answers:
-        _fail(f"annotator {other!r} has no saved answer in {store.resolve()} under this workflow's instruction", 1)
+        fail(f"annotator {other!r} has no saved answer in {store.resolve()} under this workflow's instruction", 1)
     by_dataset: dict[tuple[str, str], list] = {}
     for a in answers:
         by_dataset.setdefault((a.dataset_path, a.task), []).append(
@@ -207,7 +204,7 @@ def _label_offline(sweep, store: Path, extra: int, port: int, open_browser: bool
             typer.echo(f"building {node.stage} {node.label}")
             outcome = execute_node(str(artifacts.root), node)
             if outcome.status == "failed":
-                _fail(f"{node.stage} {node.label} failed: {outcome.error.strip().splitlines()[0]}", code=1)
+                fail(f"{node.stage} {node.label} failed: {outcome.error.strip().splitlines()[0]}", code=1)
     jobs = []
     for node in rewards:
         dataset = artifacts.open(ROLE_STAGE["dataset"], node.inputs["dataset"])
@@ -321,14 +318,14 @@ def register_labels(app: typer.Typer) -> None:
         from opal_pipeline.data.labels_file import FORMATS, write_labels
 
         if fmt not in FORMATS:
-            _fail(f"--format {fmt}: expected one of {', '.join(FORMATS)}")
+            fail(f"--format {fmt}: expected one of {', '.join(FORMATS)}")
         try:
             sweep = load_sweep(workflow, set_ or [])
         except ConfigError as err:
-            _fail(str(err))
+            fail(str(err))
         rows = export_rows(sweep, store, stage)
         if not rows:
-            _fail(f"no finished reward stage of {workflow} in {store.resolve()}"
+            fail(f"no finished reward stage of {workflow} in {store.resolve()}"
                   f"{f' matching {stage!r}' if stage else ''}: run the sweep first", code=1)
         write_labels(rows, out, fmt)
         stages = len({r["stage"] for r in rows})

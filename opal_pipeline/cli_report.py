@@ -12,16 +12,10 @@ from typing import List, Optional
 
 import typer
 
+from opal_pipeline.cli_common import SET_OPTION, STORE_OPTION, TRACKING_OPTION, fail
 from opal_pipeline.config.yaml_source import ConfigError
 
-STORE_OPTION = typer.Option(Path("stores"), "--store", help="artifact store folder (also holds the MLflow DB)")
-TRACKING_OPTION = typer.Option(None, "--tracking-uri", help="MLflow tracking URI (default: SQLite in the store)")
-SET_OPTION = typer.Option(None, "--set", help="override a workflow key: --set reward.rounds=5 (repeatable)")
 
-
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(2)
 
 
 def resolve_sweep(target: str, overrides: list[str], tracking_uri: str):
@@ -65,16 +59,16 @@ def report(
     from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri, log_report
 
     if not (store / "artifacts").is_dir():
-        _fail(f"{store}: no artifact store here (run `opal-pipe sweep` first, or pass --store)")
+        fail(f"{store}: no artifact store here (run `opal-pipe sweep` first, or pass --store)")
     uri = tracking_uri or default_tracking_uri(store)
     try:
         config = resolve_sweep(target, set_ or [], uri)
     except ConfigError as err:
-        _fail(str(err))
+        fail(str(err))
     try:
         rates = tuple(float(x) for x in robustness.split(",")) if robustness else ()
     except ValueError:
-        _fail(f"--robustness {robustness}: expected comma-separated numbers, e.g. 0,0.1,0.2")
+        fail(f"--robustness {robustness}: expected comma-separated numbers, e.g. 0,0.1,0.2")
     result = build_report(config, store, out, threshold, log=typer.echo, overrides=set_ or [], robustness=rates)
     typer.echo("")
     typer.echo(result.tables[0].title + ":")

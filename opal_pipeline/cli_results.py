@@ -17,7 +17,8 @@ from typing import List, Optional
 
 import typer
 
-from opal_pipeline.cli_report import SET_OPTION, STORE_OPTION, _fail, resolve_sweep
+from opal_pipeline.cli_common import SET_OPTION, STORE_OPTION, fail
+from opal_pipeline.cli_report import resolve_sweep
 from opal_pipeline.config.yaml_source import ConfigError
 
 DATA_OPTION = typer.Option(Path("docs/results/data"), "--data", help="folder of the per-part CSV files")
@@ -46,18 +47,18 @@ def export(
     from opal_pipeline.store.provenance import commit_label
 
     if not (store / "artifacts").is_dir():
-        _fail(f"{store}: no artifact store here (run `opal-pipe sweep` first, or pass --store)")
+        fail(f"{store}: no artifact store here (run `opal-pipe sweep` first, or pass --store)")
     try:
         sweep = resolve_sweep(target, set_ or [], default_tracking_uri(store))
     except ConfigError as err:
-        _fail(str(err))
+        fail(str(err))
     results = collect(sweep, store)
     cpu = cpu_model()
     rows = rows_from_results(results, part, variant, commit, cpu)
     try:
         path = write_part(rows, data, part)
     except ResultsDataError as err:
-        _fail(str(err))
+        fail(str(err))
     compute = sum(float(a.manifest.get("wall_s", 0.0)) for a in _distinct_artifacts(results))
     meta = {"part": part, "workflow": target, "overrides": set_ or [], "command": command or "not recorded",
             "wall_time_s": wall_time, "compute_time_s": compute, "cpu": cpu,
@@ -89,11 +90,11 @@ def build(
     from opal_pipeline.reporting.results_index import build_results
 
     if not data.is_dir():
-        _fail(f"{data}: no such folder of results rows (run `opal-pipe results export` first)")
+        fail(f"{data}: no such folder of results rows (run `opal-pipe results export` first)")
     try:
         result = build_results(data, out, threshold)
     except (ResultsDataError, ValueError) as err:
-        _fail(str(err))
+        fail(str(err))
     typer.echo(f"{len(result.tables)} tables and {len(result.figures)} figures from {len(result.parts)} parts "
                f"written under {out}/ (index.md)")
 
