@@ -39,6 +39,8 @@ def export(
     wall_time: Optional[float] = typer.Option(None, "--wall-time", help="the sweep's wall time in seconds"),
     commit: Optional[str] = typer.Option(None, help="the commit that ran the sweep (default: each policy's "
                                                     "recorded made_by, else this checkout's)"),
+    rewards_only: bool = typer.Option(False, "--rewards-only", help="only the learned-reward cells (an "
+                                                                     "--until reward part: Table 3 rows)"),
 ) -> None:
     """Write the finished cells of a sweep as `<data>/<part>.csv` (+ `.meta.json`)."""
     from opal_pipeline.reporting.collect import collect
@@ -55,6 +57,8 @@ def export(
     results = collect(sweep, store)
     cpu = cpu_model()
     rows = rows_from_results(results, part, variant, commit, cpu)
+    if rewards_only:
+        rows = [r for r in rows if r.reward_key]
     try:
         path = write_part(rows, data, part)
     except ResultsDataError as err:
