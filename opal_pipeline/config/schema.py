@@ -121,8 +121,8 @@ class RLConfig:
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of one policy seed")
     device: str = doc_field("auto", "where policies train: cpu, cuda, or auto (cuda if one is available)")
     batched_policies: bool = doc_field(True, "train a task's policies that share data and networks as one stacked model")
-    group_size: int | None = doc_field(None, "most policies in one stacked group; null = split a task's policies "
-                                             "into one group per free core (CPUs / rl.threads) so no core idles")
+    group_size: int | None = doc_field(None, "most policies in one stacked group (groups train side by side, "
+                                             "one task each); null = one group of all")
     params: dict[str, Any] = doc_field({}, "per-algorithm settings, e.g. {awr: {temperature: 1.0}}")
 
     def check(self, where: Where) -> None:

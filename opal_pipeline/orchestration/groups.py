@@ -76,20 +76,19 @@ def unstackable_notices(dag: Dag) -> list[str]:
             f"its policies train one at a time" for name in names]
 
 
-def split_group(members: list[Node], threads: int, cpus: int) -> list[list[Node]]:
+def split_group(members: list[Node]) -> list[list[Node]]:
     """`members` (one signature's ready nodes, in DAG order) cut into consecutive parts of equal
-    size (within one) that each train as one stacked model on `threads` threads.
+    size (within one), each at most their `rl.group_size` (unset: one part, all of them), each
+    trained as one stacked model.
 
-    Their `rl.group_size` caps a part; unset, the parts are as many as the cores hold at once
-    (cpus // threads), so a task's 21 policies on 2 cores train as two groups of 11 and 10,
-    side by side. On one core a group of P costs about P x 0.25 ms + 0.6 ms per AWR step at
-    [128, 64] (benchmarks/README.md), so two half groups on two cores beat one group on two
-    threads, whose per-layer barriers cost more than its GEMMs save. A member's floats depend
-    on its part's size only in the last bits (about 1e-6 after 3,000 steps), as on thread
-    counts; the manifest's `group` records the members it trained with."""
+    The split is a setting, never derived from the machine: a member's floats depend on its
+    part's size in the last bits (about 1e-6 after 3,000 AWR steps), and the floats must not
+    depend on which executor or cluster ran the sweep (tests/cluster/test_multinode.py compares
+    a 3-node run with a serial one byte for byte). On 2 cores two 1-thread halves side by side
+    cost about what one 2-thread group does (benchmarks/bench_split.py); on many cores, groups
+    of (policies / cores) let each core train its own."""
     size = members[0].options.get("group_size")
-    parts = max(1, cpus // max(threads, 1)) if size is None else math.ceil(len(members) / size)
-    parts = min(parts, len(members))
+    parts = 1 if size is None else min(math.ceil(len(members) / size), len(members))
     base, extra = divmod(len(members), parts)
     out, start = [], 0
     for i in range(parts):

@@ -97,7 +97,7 @@ class Scheduler:
             # rl.threads, as each member would have alone: the floats must not depend on which
             # executor ran the group (serial vs Ray, a 1-CPU node or a 16-CPU one)
             threads = min(max(m.threads for m in members), runner.max_threads())
-            for part in split_group(members, threads, runner.max_threads()):
+            for part in split_group(members):
                 if len(part) == 1:
                     runner.submit(part[0])
                 else:

@@ -14,8 +14,7 @@ from opal_pipeline.stages import policy_group
 
 pytestmark = pytest.mark.slow
 
-# 4 policies: one learned reward, three variants; one group whatever the machine's cores
-MIXED = ["methods=[random]", "baselines=[gt, zero, avg]", "rl.group_size=8"]
+MIXED = ["methods=[random]", "baselines=[gt, zero, avg]"]  # 4 policies: one learned reward, three variants
 
 
 def policy_manifests(store):
@@ -80,7 +79,7 @@ def test_group_failing_half_way_keeps_the_published_and_resume_trains_the_rest(t
 def test_killed_group_worker_is_retried_and_matches_a_clean_run(tiny_workflow, tmp_path, monkeypatch):
     clean, faulty, markers = tmp_path / "clean", tmp_path / "faulty", tmp_path / "markers"
     markers.mkdir()
-    overrides = ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]", "rl.group_size=6"]
+    overrides = ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]"]
     assert run_sweep(load_sweep(tiny_workflow, overrides), str(clean), executor="serial", printer=lambda *a: None).ok
     monkeypatch.setenv(FAULT_ENV, f"policy@write:{markers}")  # SIGKILL after the first member's files
     result = run_sweep(load_sweep(tiny_workflow, overrides), str(faulty), executor="ray", printer=lambda *a: None)
@@ -90,10 +89,9 @@ def test_killed_group_worker_is_retried_and_matches_a_clean_run(tiny_workflow, t
     assert artifact_hashes(faulty) == artifact_hashes(clean)
 
 
-def test_unset_group_size_gives_one_group_per_core(tiny_workflow, store, monkeypatch):
-    from opal_pipeline.orchestration.executors import SerialExecutor
-    monkeypatch.setattr(SerialExecutor, "max_threads", lambda self: 2)
-    sweep = load_sweep(tiny_workflow, ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]", "rl.updates=20"])
+def test_group_size_splits_a_tasks_policies_into_groups(tiny_workflow, store):
+    sweep = load_sweep(tiny_workflow, ["methods=[]", "baselines=[gt, zero, avg]", "seeds=[0, 1]", "rl.updates=20",
+                                       "rl.group_size=3"])
     assert run_sweep(sweep, str(store), executor="serial", printer=lambda *a: None, until="policy").ok
     assert sorted(m["group"]["members"] for m in policy_manifests(store).values()) == [3] * 6
 

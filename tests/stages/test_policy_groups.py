@@ -158,7 +158,7 @@ def test_planner_groups_a_tasks_policies_and_notices_unstackable(tiny_workflow):
     assert keys == sorted(n.key for n in awr)  # batching is not part of any key
 
 
-def test_split_group_fills_the_cores_or_obeys_group_size():
+def test_split_group_obeys_group_size_only():
     from types import SimpleNamespace
 
     from opal_pipeline.orchestration.groups import split_group
@@ -167,9 +167,9 @@ def test_split_group_fills_the_cores_or_obeys_group_size():
         return [SimpleNamespace(key=str(i), options={"group_size": size}) for i in range(n)]
 
     sizes = lambda parts: [len(p) for p in parts]  # noqa: E731
-    assert sizes(split_group(nodes(21), threads=1, cpus=2)) == [11, 10]
-    assert sizes(split_group(nodes(21), threads=2, cpus=2)) == [21]
-    assert sizes(split_group(nodes(3), threads=1, cpus=16)) == [1, 1, 1]
-    assert sizes(split_group(nodes(21, size=8), threads=1, cpus=2)) == [7, 7, 7]
-    assert sizes(split_group(nodes(21, size=40), threads=1, cpus=2)) == [21]
-    assert [n.key for p in split_group(nodes(5), 1, 2) for n in p] == list("01234")  # DAG order kept
+    assert sizes(split_group(nodes(21))) == [21]  # unset: one group, on any machine
+    assert sizes(split_group(nodes(21, size=11))) == [11, 10]
+    assert sizes(split_group(nodes(21, size=8))) == [7, 7, 7]
+    assert sizes(split_group(nodes(21, size=40))) == [21]
+    assert sizes(split_group(nodes(3, size=1))) == [1, 1, 1]
+    assert [n.key for p in split_group(nodes(5, size=2)) for n in p] == list("01234")  # DAG order kept
