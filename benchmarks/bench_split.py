@@ -8,7 +8,7 @@ policies two ways, alternated over `--repeats` rounds, best of each:
 
 - one stacked group of all of them in one process with torch on 2 threads;
 - two stacked groups of half of them, one process each, 1 thread each, run at the same time
-  (what `rl.group_size` unset does on 2 cores: orchestration/groups.split_group).
+  (what `rl.group_size` = half the policies does on 2 cores: orchestration/groups.split_group).
 
 Prints both wall times and their ratio (> 1: the split is faster). Wall time, not CPU time,
 because the question is what two busy cores lose to each other; run it on an idle machine.
