@@ -68,7 +68,8 @@ def export(
             "wall_time_s": wall_time, "compute_time_s": compute, "cpu": cpu,
             "commit": ", ".join(sorted({row.commit for row in rows})) or commit or commit_label(),
             "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "status": "complete" if results.complete else f"partial: {len(results.incomplete())} cells missing",
+            "status": ("reward models only" if rewards_only else "complete" if results.complete
+                       else f"partial: {len(results.incomplete())} cells missing"),
             "cells": len(rows)}
     (data / f"{part}.meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     typer.echo(f"{len(rows)} cells of {len(results.cells)} written to {path} ({meta['status']})")
