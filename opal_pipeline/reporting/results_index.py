@@ -119,9 +119,10 @@ def _plan_section(plan_path: Path, rows: list[ResultRow]) -> list[str]:
              "at its scale.", "", "| table | task | algorithm | scale | status |", "|---|---|---|---|---|"]
     for item in plan:
         match = [r for r in rows if all(item[name] in ("*", str(getattr(r, name))) for name in
-                                        ("task", "algorithm", "protocol", "dataset_steps", "rl_updates", "replay_buffer"))]
+                                        ("task", "algorithm", "protocol", "dataset_steps", "rl_updates", "replay_buffer"))
+                 and bool(r.round) == (item["table"] == "curve")]  # Tables 1-3 read last-round cells
         if item["table"] == "curve":
-            match = [r for r in match if r.round and math.isfinite(r.raw_return)]
+            match = [r for r in match if math.isfinite(r.raw_return)]
         elif item["table"] == "3":
             match = [r for r in match if math.isfinite(r.heldout_accuracy_10)]
         elif item["table"] == "1":
