@@ -43,6 +43,8 @@ def run_with_kill(kind, rng, workflow, store, server, name):
     extra = [*SMALL, "--set", f"name={name}", "--tracking-uri", server.uri]
     executor = ["--executor", "ray" if kind == "worker" else "serial"]
     after = rng.randint(1, STAGES - 2)  # kill once this many stage outcomes are printed ...
+    if kind == "worker":  # ... while a stage still runs in a worker: after 6 outcomes only the
+        after = min(after, 5)  # quick policy group and evaluations are left, and an idle machine finishes them first
     delay = rng.uniform(0.0, 1.5)       # ... plus this long
     seen, fired = [0], threading.Event()
     start = time.perf_counter()
