@@ -13,7 +13,6 @@ Each part's provenance (command, wall time, compute time, CPU, commit) is the si
 from __future__ import annotations
 
 import csv
-
 import json
 import math
 from dataclasses import dataclass, field
