@@ -38,14 +38,16 @@ def busy_ray_workers() -> list[int]:
     return pids
 
 
-def run_with_kill(kind, rng, workflow, store, server, name):
-    """One sweep hit by one kill of `kind`; returns (stages computed in all, kills done, wall s)."""
+def run_with_kill(kind, rng, workflow, store, server, name, after=None):
+    """One sweep hit by one kill of `kind` once `after` stage outcomes are printed (random when None);
+    returns (stages computed in all, kills done, wall s)."""
     extra = [*SMALL, "--set", f"name={name}", "--tracking-uri", server.uri]
     executor = ["--executor", "ray" if kind == "worker" else "serial"]
-    after = rng.randint(1, STAGES - 2)  # kill once this many stage outcomes are printed ...
+    drawn = rng.randint(1, STAGES - 2)  # kill once this many stage outcomes are printed ...
     if kind == "worker":  # ... while a stage still runs in a worker: after 6 outcomes only the
-        after = min(after, 5)  # quick policy group and evaluations are left, and an idle machine finishes them first
+        drawn = min(drawn, 5)  # quick policy group and evaluations are left, and an idle machine finishes them first
     delay = rng.uniform(0.0, 1.5)       # ... plus this long
+    after = drawn if after is None else after
     seen, fired = [0], threading.Event()
     start = time.perf_counter()
 
@@ -58,9 +60,8 @@ def run_with_kill(kind, rng, workflow, store, server, name):
             time.sleep(rng.uniform(1.0, 4.0))
             server.start()
         else:
-            deadline = time.time() + 60
-            while not busy_ray_workers() and time.time() < deadline:
-                time.sleep(0.05)
+            while not busy_ray_workers() and proc.poll() is None:  # until a stage runs or the sweep ends
+                time.sleep(0.02)
             for pid in busy_ray_workers()[:1]:
                 os.kill(pid, signal.SIGKILL)
                 fired.set()  # Ray runs the killed task again
@@ -79,6 +80,9 @@ def run_with_kill(kind, rng, workflow, store, server, name):
     proc, lines, reader = start_driver(workflow, store, *extra, *executor, on_line=on_line,
                                        env={"OPAL_TRACKING_FLUSH_WAIT_S": "120"})
     holder["proc"] = proc
+    if after == 0:  # kill in the first stage: start watching now
+        holder["killer"] = threading.Thread(target=kill, args=(proc,), daemon=True)
+        holder["killer"].start()
     rc = proc.wait(timeout=900)
     reader.join(timeout=30)
     if "killer" in holder:
@@ -108,18 +112,27 @@ def test_chaos_soak(tiny_workflow, tmp_path):
         expected_hashes = artifact_hashes(clean)
         expected_points = Counter({(run, key, step, value): n for (run, key, step, value), n
                                    in metric_points(server.uri, "soak-clean").items()})
-        kills, recomputed, lost_s = Counter(), 0, 0.0
+        kills, recomputed, lost_s, rescheduled = Counter(), 0, 0.0, 0
         for i, kind in enumerate(kinds):
             store = tmp_path / f"run{i}"
             computed, fired, wall_s = run_with_kill(kind, rng, tiny_workflow, store, server, f"soak-{i}")
+            if kind == "worker" and not fired:  # the sweep ended before a worker was caught busy (a fast
+                rescheduled += 1               # machine finishes the last stages first): again, mid first stage
+                store = tmp_path / f"run{i}-again"
+                computed, fired, wall_s = run_with_kill(kind, rng, tiny_workflow, store, server,
+                                                        f"soak-{i}-again", after=0)
+                expected_run = f"soak-{i}-again"
+            else:
+                expected_run = f"soak-{i}"
             kills[kind] += fired
             recomputed += computed - STAGES
             lost_s += wall_s - clean_s
             assert artifact_hashes(store) == expected_hashes, f"run {i} ({kind})"
-            assert metric_points(server.uri, f"soak-{i}") == expected_points, f"run {i} ({kind})"
+            assert metric_points(server.uri, expected_run) == expected_points, f"run {i} ({kind})"
     finally:
         server.kill()
     print(f"\nchaos soak: {RUNS} runs, kills {dict(kills)} (worker = a busy Ray worker; tracking = the "
           f"server, restarted), {recomputed} stages recomputed, {lost_s:+.1f} s lost in all vs a clean "
-          f"{clean_s:.1f} s serial run (worker runs use Ray: its start-up counts as lost)")
+          f"{clean_s:.1f} s serial run (worker runs use Ray: its start-up counts as lost); {rescheduled} worker "
+          f"kill(s) found no busy worker and ran again with the kill in the first stage")
     assert sum(kills.values()) == RUNS
