@@ -232,6 +232,33 @@ def compiled_stacked(report: Report, quick: bool, p: int = 21) -> None:
                f"{compile_s / saved if saved > 0 else float('inf'):,.0f} steps of saving)")
 
 
+def cql_critic_stacked(report: Report, quick: bool, p: int = 7) -> None:
+    """Would stacking pay for CQL? The critic pass of one CQL update (twin (256, 256) critics on the
+    data action plus 3 x 10 sampled actions per state, 256 states: 7,936 rows per critic) for P
+    policies as one EnsembleMLP of 2P members against P passes of 2 members. Forward, backward
+    and a fused Adam step; the ratio is one at a time / stacked, so below 1 means stacking loses."""
+    from opal_pipeline.rl.modules import EnsembleMLP
+
+    rows = BATCH * 31
+
+    def step_of(members: int):
+        net = EnsembleMLP(members, 6, (256, 256), 1, torch.Generator().manual_seed(0))
+        x = torch.randn(members, rows, 6)
+        optimizer = torch.optim.Adam(net.parameters(), fused=True)
+
+        def step() -> None:
+            loss = net(x).pow(2).mean(dim=(1, 2)).sum()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+        return step
+
+    t = interleaved({"single": step_of(2), "stacked": step_of(2 * p)}, 3)
+    report.add(f"rl.stacked_cql_critic_{p}_vs_one_at_a_time", p * t["single"] / t["stacked"],
+               f"(CQL critic pass of {p} policies: one at a time {p * t['single'] * 1e3:.0f} ms vs stacked "
+               f"{t['stacked'] * 1e3:.0f} ms; 1 thread)")
+
+
 def run(report: Report, quick: bool) -> None:
     torch.set_num_threads(1)
     stacked_vs_one_at_a_time(report, quick)
@@ -240,3 +267,4 @@ def run(report: Report, quick: bool) -> None:
         gemm_share(report, quick)
         overhead_options(report, quick)
         compiled_stacked(report, quick)
+        cql_critic_stacked(report, quick)
