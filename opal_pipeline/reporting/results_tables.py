@@ -188,21 +188,36 @@ def _verdict(degradation: float, paper: float | None, threshold: float) -> str:
 
 
 def table3(rows: list[ResultRow]) -> Table | None:
-    """Held-out accuracy after 5 and 10 rounds per task and query method (last-round cells)."""
+    """Held-out accuracy after 5 and 10 rounds per task and query method.
+
+    A reward model does not depend on the policies trained on it, so rows are grouped by what
+    the reward models were learned from (task, protocol, dataset), not by the policy variant,
+    and each (method, seed) counts once: its model with the most labels, which holds both the
+    5-round and the 10-round accuracy (a 10-round model's first 5 rounds are the 5-round model).
+    Of two models with as many labels, the first read is kept: Table 3 takes the reward models of
+    one dataset and protocol as one experiment (a changed reward learner, e.g. a noisy labeler,
+    belongs in its own part and report, not here).
+    """
     paper = paper_values()
     last = [r for r in rows if not r.round and r.method in QUERY_METHODS]
     if not last:
         return None
     methods = [m for m in QUERY_METHODS if any(r.method == m for r in last)]
     table = Table("table3_heldout_accuracy", "Table 3: held-out pairwise accuracy after 5 / 10 rounds, mean "
-                  "[95% bootstrap CI] over seeds (one reward model per seed); paper value beside",
-                  ["variant", "task", "rounds", *methods], [])
-    for (variant, task), cells in _groups(last, "variant", "task").items():
+                  "[95% bootstrap CI] over seeds (one reward model per seed, the one with the most labels); "
+                  "paper value beside", ["reward models", "task", "rounds", *methods], [])
+    for (task, protocol, dataset_key), cells in _groups(last, "task", "protocol", "dataset_key").items():
+        longest: dict[tuple[str, int], ResultRow] = {}
+        for cell in cells:
+            kept = longest.get((cell.method, cell.seed))
+            if kept is None or cell.queries > kept.queries:
+                longest[(cell.method, cell.seed)] = cell
+        label = f"protocol {protocol}, {cells[0].dataset_steps:,} transitions"
         for column, attribute in ((5, "heldout_accuracy_5"), (10, "heldout_accuracy_10")):
-            row = [variant, task, str(column)]
+            row = [label, task, str(column)]
             for method in methods:
-                seen = {c.reward_key: getattr(c, attribute) for c in cells if c.method == method}
-                interval = bootstrap_interval(list(seen.values()))
+                values = [getattr(c, attribute) for (m, _), c in sorted(longest.items()) if m == method]
+                interval = bootstrap_interval(values)
                 row.append(_paper_note(interval, paper.get(("table3", "any", task, f"{method}@{column}")), 3))
             table.rows.append(row)
     return table

@@ -68,6 +68,19 @@ def test_table3_counts_each_reward_model_once():
     assert table.rows[0][3].startswith("0.850 [")
 
 
+def test_table3_groups_reward_models_by_their_data_and_keeps_each_seeds_longest_model():
+    short = [row("random", s, 1.0, acc5=a, queries=10, reward_key=f"five{s}") for s, a in enumerate((0.8, 0.9))]
+    long = [dataclasses.replace(r, part="q", variant="other policies", queries=15, reward_key=f"ten{r.seed}",
+                                heldout_accuracy_10=0.95) for r in short]
+    other_data = [dataclasses.replace(short[0], dataset_key="d2", dataset_steps=5000, heldout_accuracy_5=0.5)]
+    table = table3(short + long + other_data)
+    by_data = {(r[0], r[2]): r[3] for r in table.rows}
+    assert by_data[("protocol paper, 1,000 transitions", "5")].startswith("0.850 [")  # 2 seeds, not 4
+    assert by_data[("protocol paper, 1,000 transitions", "10")].startswith("0.950 [")  # from the 15-label models
+    assert by_data[("protocol paper, 5,000 transitions", "5")].startswith("0.500 (1 seed)")
+    assert len(table.rows) == 4
+
+
 def test_rows_round_trip_and_a_part_is_replaced_whole(tmp_path):
     rows = [row("gt", 0, 100.0), row("random", 1, float("nan"))]
     path = write_part(rows, tmp_path, "part-a")
@@ -140,13 +153,14 @@ def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
 
 def test_reward_only_rows_feed_table3_and_no_score_table(tmp_path):
     rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 60.0, acc5=0.8) for s in range(2)]
-    rows += [row("random", s, float("nan"), variant="w", acc5=0.7 + 0.1 * s, reward_key=f"w{s}") for s in range(2)]
+    rows += [row("random", s, float("nan"), variant="w", acc5=0.7 + 0.1 * s, reward_key=f"w{s}", queries=11)
+             for s in range(2)]  # a reward-only part that ran more rounds on the same data
     write_part(rows, tmp_path / "data", "mixed")
     build = build_results(tmp_path / "data", tmp_path / "out")
     titles = [t.title for t in build.tables]
     assert not any(t.startswith("Table 2") and ", w:" in t for t in titles)  # nothing scored in variant w
     index = (tmp_path / "out" / "index.md").read_text()
-    assert "| w | maze2d-umaze | 5 | 0.750 [0.700, 0.800]" in index
+    assert "| protocol paper, 1,000 transitions | maze2d-umaze | 5 | 0.750 [0.700, 0.800]" in index
 
 
 def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
