@@ -51,7 +51,7 @@ FLOORS: dict[str, float] = {
     "rl.bcq_vs_d3rlpy": 0.5,
     "rl.bear_vs_d3rlpy": 0.5,
     "rl.awr_matmul_bound_vs_update": 0.30,
-    "rl.stacked_21_vs_one_at_a_time.maze.paper": 1.7,  # measured 3.45 (CPU time, load ~30)
+    "rl.stacked_21_vs_one_at_a_time.maze.paper": 1.85,  # measured 3.75 idle (session 5), 3.16-3.67 in loaded quick runs
     "rl.stacked_7_vs_one_at_a_time.halfcheetah.opal": 0.6,  # measured 1.28: (256, 256) Adam is GEMM-bound either way
     "rl.awr_compiled_vs_eager": 0.50,
     "eval.maze2d-umaze.lockstep_vs_one_at_a_time": 1.5,
