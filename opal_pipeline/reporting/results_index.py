@@ -99,6 +99,8 @@ PLAN_FILE = "plan.csv"
 when no part has it: table (1, 2, 3 or curve: cells trained on an earlier round), task,
 algorithm, protocol, dataset_steps, rl_updates, replay_buffer ('' = all data; '*' in any
 of these = any value), why_missing."""
+ANALYSIS_FOLDER = "analysis"
+"""Written analyses beside the index (Markdown, linked from it)."""
 
 
 def _plan_section(plan_path: Path, rows: list[ResultRow]) -> list[str]:
@@ -188,4 +190,19 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
     if build.figures:
         lines += ["## Label efficiency", ""]
         lines += [f"![{p.stem}](figures/{p.name})" for p in build.figures] + [""]
+    lines += _analysis_section(build.out / ANALYSIS_FOLDER)
     return "\n".join(lines)
+
+
+def _analysis_section(folder: Path) -> list[str]:
+    """Links to the written analyses (`analysis/*.md`: experiments that explain a difference
+    from the paper), each by its first heading."""
+    pages = sorted(folder.glob("*.md")) if folder.is_dir() else []
+    if not pages:
+        return []
+    lines = ["## Analyses (experiments that explain a difference from the paper)", ""]
+    for page in pages:
+        heading = next((line.lstrip("# ").strip() for line in page.read_text().splitlines() if line.startswith("#")),
+                       page.stem)
+        lines.append(f"- [{heading}]({ANALYSIS_FOLDER}/{page.name})")
+    return lines + [""]

@@ -151,6 +151,15 @@ def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
     assert "3 rows repeat a cell and seed" in index and "101.0 [100.0, 102.0]" in index  # part a's GT only
 
 
+def test_the_index_links_every_written_analysis_by_its_heading(tmp_path):
+    write_part([row("gt", 0, 100.0), row("random", 0, 50.0)], tmp_path / "data", "demo")
+    (tmp_path / "out" / "analysis").mkdir(parents=True)
+    (tmp_path / "out" / "analysis" / "why.md").write_text("# Why the accuracy differs\n\nbody\n")
+    build_results(tmp_path / "data", tmp_path / "out")
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "- [Why the accuracy differs](analysis/why.md)" in index
+
+
 def test_reward_only_rows_feed_table3_and_no_score_table(tmp_path):
     rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 60.0, acc5=0.8) for s in range(2)]
     rows += [row("random", s, float("nan"), variant="w", acc5=0.7 + 0.1 * s, reward_key=f"w{s}", queries=11)
