@@ -162,8 +162,9 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
         table.write(out / "tables")
     for (variant, task, algorithm), curves in label_efficiency(rows).items():
         name = f"label_efficiency_{task}_{algorithm}_{slug(variant)}.png"
-        build.figures.append(efficiency_figure(task, f"{algorithm.upper()}, {variant}", curves,
-                                               out / "figures" / name))
+        seeds = ", ".join(str(s) for s in curves.seeds)
+        build.figures.append(efficiency_figure(task, f"{algorithm.upper()}, {variant}; seeds {seeds}",
+                                               curves.by_method, out / "figures" / name))
     (out / "index.md").write_text(index_markdown(build, rows))
     return build
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -223,20 +223,37 @@ def table3(rows: list[ResultRow]) -> Table | None:
     return table
 
 
-def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], dict[str, list[tuple[int, Interval]]]]:
-    """(variant, task, algorithm) -> method -> [(labels, normalized interval)] over every round
-    that trained a policy, for the query methods."""
+@dataclass(frozen=True)
+class EfficiencyCurves:
+    """One label-efficiency figure: method -> [(labels, normalized interval)], on `seeds` only."""
+
+    by_method: dict[str, list[tuple[int, Interval]]]
+    seeds: tuple[int, ...]
+    """The seeds every point of every multi-point curve has (a curve compares like with like)."""
+
+
+def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], EfficiencyCurves]:
+    """(variant, task, algorithm) -> the curves over every round that trained a policy, for the
+    query methods. Points are read on the seeds that every point of every method with more than
+    one point has: a point on 5 seeds beside one on 3 would mix seed spread into the slope."""
     scores = normalized_scores(rows)
-    curves: dict[tuple[str, str, str], dict[str, list[tuple[int, Interval]]]] = {}
+    curves: dict[tuple[str, str, str], EfficiencyCurves] = {}
     learned = [r for r in rows if r.method in QUERY_METHODS and math.isfinite(scores[r])]
     for key, group in _groups(learned, "variant", "task", "algorithm").items():
+        seeds_at: dict[tuple[str, int], set[int]] = defaultdict(set)
+        for r in group:
+            seeds_at[(r.method, r.queries)].add(r.seed)
+        points_of = Counter(method for method, _ in seeds_at)
+        multi = [seeds for (method, _), seeds in seeds_at.items() if points_of[method] > 1]
+        common = set.intersection(*multi) if multi else set()
+        if not common:
+            continue
         by_method: dict[str, list[tuple[int, Interval]]] = {}
-        for (method,), cells in _groups(group, "method").items():
+        for (method,), cells in _groups([r for r in group if r.seed in common], "method").items():
             points = [(labels, bootstrap_interval([scores[c] for c in same]))
                       for (labels,), same in _groups(cells, "queries").items()]
             by_method[method] = sorted(points)
-        if any(len(points) > 1 for points in by_method.values()):
-            curves[key] = by_method
+        curves[key] = EfficiencyCurves(by_method, tuple(sorted(common)))
     return curves
 
 

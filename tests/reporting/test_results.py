@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 
 from opal_pipeline.reporting.results_data import ResultRow, ResultsDataError, read_all, read_part, write_part
 from opal_pipeline.reporting.results_index import build_results
-from opal_pipeline.reporting.results_tables import bootstrap_interval, normalized_scores, table1, table2, table3
+from opal_pipeline.reporting.results_tables import (bootstrap_interval, label_efficiency, normalized_scores, table1,
+                                                     table2, table3)
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "workflows" / "tiny.yaml"
@@ -102,6 +103,19 @@ def test_a_malformed_results_file_names_file_line_and_field(tmp_path):
         read_part(path)
     with pytest.raises(ResultsDataError, match="plain file stem"):
         write_part([], tmp_path, "../escape")
+
+
+def test_label_efficiency_reads_every_point_on_the_seeds_all_points_have():
+    rows = [row("gt", s, 100.0) for s in range(5)]
+    rows += [row("random", s, 50.0 + 10 * s, queries=15) for s in range(5)]  # the last round: 5 seeds
+    rows += [row("random", s, 40.0, round_="5", queries=10) for s in range(3)]  # an earlier round: 3 seeds
+    rows += [row("ensemble-infogain", s, 90.0, queries=15) for s in range(5)]  # one point: no curve of its own
+    [curves] = label_efficiency(rows).values()
+    assert curves.seeds == (0, 1, 2)
+    (ten, at_ten), (fifteen, at_fifteen) = curves.by_method["random"]
+    # normalized by the gt mean 100 and random 10: seeds 0-2 read 44.4, 55.6, 66.7 at 15 labels
+    assert (ten, fifteen) == (10, 15) and at_fifteen.n == 3 and at_fifteen.mean == pytest.approx(500 / 9)
+    assert at_ten.mean == pytest.approx(100 * 30 / 90) and curves.by_method["ensemble-infogain"][0][1].n == 3
 
 
 def test_build_results_writes_index_tables_and_a_label_efficiency_figure(tmp_path):
