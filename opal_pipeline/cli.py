@@ -18,8 +18,6 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="OPAL: offline preference-based apprenticeship learning as a resumable Ray DAG.")
 
 
-
-
 def _load(workflow: Path, overrides: Optional[List[str]]):
     from opal_pipeline.config.workflow import load_sweep
 

@@ -18,7 +18,6 @@ from opal_pipeline.data.loading import load_any, provenance_of
 from opal_pipeline.data.schema import DatasetError, TransitionDataset, write_parquet
 
 
-
 def write_atomic(data: TransitionDataset, out: Path, provenance: dict | None = None) -> None:
     """Write `data` as Parquet to `out` (with `provenance` in its metadata) via a temp file in
     the same folder, fsync and os.replace; a failure leaves no partial file."""

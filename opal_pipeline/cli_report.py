@@ -16,8 +16,6 @@ from opal_pipeline.cli_common import SET_OPTION, STORE_OPTION, TRACKING_OPTION, 
 from opal_pipeline.config.yaml_source import ConfigError
 
 
-
-
 def resolve_sweep(target: str, overrides: list[str], tracking_uri: str):
     """A SweepConfig from a workflow path, a workflow name, or a sweep name in MLflow."""
     from opal_pipeline.config.workflow import load_sweep, sweep_from_mapping
