@@ -130,9 +130,7 @@ def _plan_section(plan_path: Path, rows: list[ResultRow]) -> list[str]:
             match = [r for r in match if r.method in ("gt", "avg", "zero") and math.isfinite(r.raw_return)]
         else:
             match = [r for r in match if r.method in QUERY_METHODS and math.isfinite(r.raw_return)]
-        seeds = sorted({r.seed for r in match})
-        parts = ", ".join(sorted({r.part for r in match}))
-        status = (f"done: {len(seeds)} seeds ({parts})" if match else f"not run: {item['why_missing']}")
+        status = _plan_status(match, PLAN_COLUMNS.get(item["table"], ()), item["why_missing"])
         buffer = (f"last {int(item['replay_buffer']):,}" if item["replay_buffer"].isdigit()
                   else {"": "all data", "*": "any buffer"}.get(item["replay_buffer"], item["replay_buffer"]))
         steps = f"{int(item['dataset_steps']):,}" if item["dataset_steps"].isdigit() else "any number of"
@@ -140,6 +138,25 @@ def _plan_section(plan_path: Path, rows: list[ResultRow]) -> list[str]:
         scale = f"{item['protocol']}, {steps} transitions, {updates} RL updates, {buffer}"
         lines.append(f"| {item['table']} | {item['task']} | {item['algorithm']} | {scale} | {status} |")
     return lines + [""]
+
+
+PLAN_COLUMNS = {"1": ("gt", "avg", "zero"), "2": QUERY_METHODS, "3": QUERY_METHODS}
+"""The columns a plan row of each table needs before it counts as done (a curve needs none)."""
+
+
+def _plan_status(match: list[ResultRow], columns: tuple[str, ...], why_missing: str) -> str:
+    """"done: N seeds (parts)" when every column has cells (N: the fewest seeds of a column),
+    "partly done: ..." naming the columns not run yet, or "not run: why"."""
+    if not match:
+        return f"not run: {why_missing}"
+    parts = ", ".join(sorted({r.part for r in match}))
+    seeds = {column: {r.seed for r in match if r.method == column} for column in columns}
+    absent = [column for column, found in seeds.items() if not found]
+    if absent:
+        present = len({r.seed for r in match})
+        return f"partly done: {present} seeds ({parts}); not run yet: {', '.join(absent)}"
+    fewest = min((len(found) for found in seeds.values()), default=len({r.seed for r in match}))
+    return f"done: {fewest} seeds ({parts})"
 
 
 def _duration(seconds: float | None) -> str:

@@ -187,6 +187,8 @@ def test_reward_only_rows_feed_table3_and_no_score_table(tmp_path):
 
 
 def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
+    from opal_pipeline.reporting.results_tables import QUERY_METHODS
+
     rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 60.0) for s in range(2)]
     write_part(rows, tmp_path / "data", "demo")
     (tmp_path / "out").mkdir()
@@ -196,8 +198,16 @@ def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
                     "2,maze2d-medium,awr,paper,2000000,400,50000,\"too long here, by far\"\n")
     build_results(tmp_path / "data", tmp_path / "out")
     index = (tmp_path / "out" / "index.md").read_text()
-    assert "| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | done: 2 seeds (p) |" in index
+    others = ", ".join(m for m in QUERY_METHODS if m != "random")
+    assert ("| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | "
+            f"partly done: 2 seeds (p); not run yet: {others} |") in index  # one method of five is not the row
     assert "not run: too long here, by far" in index
+    rows += [row(method, s, 70.0) for method in QUERY_METHODS if method != "random" for s in range(2)]
+    rows += [row("dropout-infogain", 2, 70.0)]  # a third seed in one column only
+    write_part(rows, tmp_path / "data", "demo")
+    build_results(tmp_path / "data", tmp_path / "out")
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | done: 2 seeds (p) |" in index
     plan.write_text("table,task\n2,maze2d-umaze\n")
     with pytest.raises(ResultsDataError, match=r"plan.csv:2: expected the 8 fields .* 'algorithm' is missing"):
         build_results(tmp_path / "data", tmp_path / "out")
