@@ -128,6 +128,9 @@ def table2(rows: list[ResultRow]) -> list[Table]:
                       ["task", "seeds", *methods], [], csv_header=["task", "method", "mean", "low", "high", "n",
                                                                "paper"], csv_rows=[])
         for task, cells in _groups(group, "task").items():
+            in_paper = any(("table2", algorithm, task[0], method) in paper for method in methods)
+            if not in_paper and not any(c.method in methods for c in cells):
+                continue  # baselines only (a Table 1 part) of a task the paper's Table 2 has no row for
             row = [task[0], _seeds([c for c in cells if c.method in methods])]
             for method in methods:
                 interval = bootstrap_interval([scores[c] for c in cells if c.method == method])

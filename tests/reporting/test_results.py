@@ -54,6 +54,16 @@ def test_table2_shows_the_paper_value_and_says_when_it_is_outside_the_interval()
     assert cell.startswith("10.0 [") and "paper 78.2 (outside CI)" in cell
 
 
+def test_table2_leaves_out_a_task_with_baselines_only_unless_the_paper_has_its_row():
+    rows = [row("gt", s, 100.0) for s in range(2)] + [row("random", s, 50.0) for s in range(2)]
+    rows += [row(m, s, 100.0, task=t) for t in ("hopper-medium", "maze2d-medium") for m in ("gt", "zero")
+             for s in range(2)]  # Table 1 parts: no query method ran on these tasks
+    [table] = table2(rows)
+    assert sorted(r[0] for r in table.rows) == ["maze2d-medium", "maze2d-umaze"]  # the paper has medium's row
+    [medium] = [r for r in table.rows if r[0] == "maze2d-medium"]
+    assert "missing · paper 71.6" in medium[2]
+
+
 def test_table1_degradation_matches_the_papers_formula():
     rows = [row("gt", 0, 100.0), row("avg", 0, 60.0), row("zero", 0, 40.0)]
     [table] = table1(rows)
