@@ -86,13 +86,27 @@ def made_at(cell: CellResult, fallback: str) -> str:
     return recorded or fallback
 
 
-def default_variant(results: SweepResults, task: str) -> str:
-    """A readable label of the scale a task ran at: protocol, data size, RL updates, buffer."""
+def default_variant(results: SweepResults, task: str, transitions: int | None = None) -> str:
+    """A readable label of the scale a task ran at: protocol, data size (`transitions`, the
+    dataset's own row count where known, else `dataset.steps`), RL updates, buffer."""
     s = results.sweep.settings[task]
     buffer = getattr(s.rl, "replay_buffer", None)
     protocol = getattr(results.sweep, "protocol", "opal")
-    return (f"protocol {protocol}, {s.dataset.steps:,} transitions, {s.rl.updates:,} RL updates, "
+    steps = s.dataset.steps if transitions is None else transitions
+    return (f"protocol {protocol}, {steps:,} transitions, {s.rl.updates:,} RL updates, "
             f"{'all data' if buffer is None else f'last {buffer:,} transitions'}")
+
+
+def dataset_rows(cell: CellResult) -> int | None:
+    """The row count of the cell's dataset artifact (Parquet metadata only), None if absent.
+    A dataset can hold fewer rows than `dataset.steps` asked for (a D4RL medium-replay level is
+    the behaviour run's buffer as it is), so results record what the data held."""
+    import pyarrow.parquet as pq
+
+    from opal_pipeline.stages.dataset import DATASET_FILE
+
+    art = cell.artifacts.get("dataset")
+    return None if art is None else int(pq.ParquetFile(art.file(DATASET_FILE)).metadata.num_rows)
 
 
 def _accuracy_at(cell: CellResult, round_index: int | None) -> float:
@@ -125,13 +139,14 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             continue  # neither evaluated nor a finished reward model (a reward-only part gives Table 3 rows)
         s = e.settings
         buffer = getattr(s.rl, "replay_buffer", None)
+        steps = dataset_rows(cell) or s.dataset.steps
         rows.append(ResultRow(
-            part=part, variant=variant or default_variant(results, e.task), task=e.task, method=e.method,
+            part=part, variant=variant or default_variant(results, e.task, steps), task=e.task, method=e.method,
             algorithm=e.algorithm, seed=e.seed, round="" if e.round is None else str(e.round),
             queries=_queries(cell), raw_return=cell.raw_return,
             random_return=results.random_returns.get(e.task, float("nan")),
             heldout_accuracy_5=_accuracy_at(cell, 5), heldout_accuracy_10=_accuracy_at(cell, 10),
-            heldout_accuracy_last=_accuracy_at(cell, None), dataset_steps=s.dataset.steps,
+            heldout_accuracy_last=_accuracy_at(cell, None), dataset_steps=steps,
             rl_updates=s.rl.updates, replay_buffer="" if buffer is None else str(buffer),
             protocol=str(getattr(results.sweep, "protocol", "opal")),
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),

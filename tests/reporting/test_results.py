@@ -221,3 +221,19 @@ def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
     plan.write_text("table,task\n2,maze2d-umaze\n")
     with pytest.raises(ResultsDataError, match=r"plan.csv:2: expected the 8 fields .* 'algorithm' is missing"):
         build_results(tmp_path / "data", tmp_path / "out")
+
+
+def test_a_row_records_the_rows_its_dataset_held(tmp_path):
+    """A medium-replay level holds the behaviour run's buffer (65,098 rows for hopper), not
+    the 1M `dataset.steps` asks for; results say what the data held."""
+    from types import SimpleNamespace
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from opal_pipeline.reporting.results_data import dataset_rows
+    from opal_pipeline.stages.dataset import DATASET_FILE
+
+    pq.write_table(pa.table({"x": [1.0, 2.0, 3.0]}), tmp_path / DATASET_FILE)
+    assert dataset_rows(SimpleNamespace(artifacts={"dataset": SimpleNamespace(file=lambda name: tmp_path / name)})) == 3
+    assert dataset_rows(SimpleNamespace(artifacts={"dataset": None})) is None
