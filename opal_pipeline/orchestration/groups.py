@@ -54,6 +54,8 @@ class PolicyGroup:
 
     @property
     def label(self) -> str:
+        if len(self.nodes) == 1:
+            return self.nodes[0].label
         return f"{len(self.nodes)} policies like {self.nodes[0].label}"
 
 

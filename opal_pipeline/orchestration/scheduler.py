@@ -98,8 +98,8 @@ class Scheduler:
             # executor ran the group (serial vs Ray, a 1-CPU node or a 16-CPU one)
             threads = min(max(m.threads for m in members), runner.max_threads())
             for part in split_group(members):
-                if len(part) == 1:
-                    runner.submit(part[0])
-                else:
-                    runner.submit_group(PolicyGroup(tuple(part), threads))
+                # a part of one trains as a group too (stacked, P = 1), so a member's floats do not
+                # depend on how many were left to train with it (the single-policy path agrees with
+                # the stacked one only up to float32 rounding; rl/stacked.UNFUSED)
+                runner.submit_group(PolicyGroup(tuple(part), threads))
         return released

@@ -131,9 +131,17 @@ def stack_vectors(vectors: Sequence[torch.Tensor], links: Links | None) -> torch
     return stacked
 
 
+UNFUSED = {"fused": None, "foreach": True}
+"""The stacked optimiser's kernels: foreach, not fused. The fused CPU kernels split each tensor
+into a vector loop and a scalar tail, whose roundings differ, and a stacked tensor's length
+grows with P, so a policy's floats would depend on how many others it trained with (a member
+retrained alone after a kill would differ from its group self; the chaos soak found it).
+With foreach kernels a member's update is the same to the bit at any P."""
+
+
 def stack_optimizer(single: torch.optim.Optimizer, links: Links) -> torch.optim.Optimizer:
     """An optimiser of `single`'s type and hyper-parameters over the stacked tensors its
-    parameters (policy 0's) live in, group by group."""
+    parameters (policy 0's) live in, group by group, with foreach kernels (UNFUSED)."""
     groups = []
     for group in single.param_groups:
         params, seen = [], set()
@@ -142,8 +150,8 @@ def stack_optimizer(single: torch.optim.Optimizer, links: Links) -> torch.optim.
             if id(stacked) not in seen:
                 seen.add(id(stacked))
                 params.append(stacked)
-        groups.append({**{k: v for k, v in group.items() if k != "params"}, "params": params})
-    return type(single)(groups, **single.defaults)
+        groups.append({**{k: v for k, v in group.items() if k not in ("params", *UNFUSED)}, "params": params})
+    return type(single)(groups, **{**single.defaults, **UNFUSED})
 
 
 def unstack_optimizer_state(

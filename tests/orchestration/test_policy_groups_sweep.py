@@ -56,9 +56,6 @@ def test_group_publishes_per_cell_artifacts_that_one_at_a_time_runs_reuse(tiny_w
     # trained alone the lost two equal their group-of-4 selves up to float rounding (batched GEMMs)
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (docs/notes/session-6/README.md): a member trained alone "
-                   "agrees with its group self only up to float32 rounding (actor weights, ~1e-8), so a sweep "
-                   "resumed after a kill between two members' publishes stores other bits than a clean run")
 def test_a_member_left_to_train_alone_equals_its_group_self_bit_for_bit(tiny_workflow, store):
     """A driver killed between two members' publishes leaves the rest to train alone when the
     sweep resumes (the chaos soak caught one such run, session 6). Content addressing wants its
