@@ -147,10 +147,10 @@ def report(episodes: int) -> str:
         "our controller's median steps to within 0.5 m |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    controller_dense: dict[str, float] = {}
+    controller_dense: dict[str, tuple[float, float]] = {}  # the "as is" model's, reused below
     for maze in ("umaze", "medium"):
         scores = measure(maze, episodes)
-        controller_dense[maze] = scores["controller dense"][0]
+        controller_dense[maze] = scores["controller dense"]
         for reward in ("dense", "sparse"):
             low, high = D4RL_REFERENCE[maze][reward]
             mean, se = scores[f"controller {reward}"]
@@ -166,14 +166,15 @@ def report(episodes: int) -> str:
         high = D4RL_REFERENCE[maze]["dense"][1]
         mean = float(np.mean(gts)) if gts else float("nan")
         lines.append(f"| {maze} | {paper[task]:.1f} | {paper[task] / high:.2f} | {mean:.1f} ({len(gts)}) | "
-                     f"{mean / controller_dense[maze]:.2f} |")
+                     f"{mean / controller_dense[maze][0]:.2f} |")
     ours_model = model_parameters(maze2d.compiled_maze_model(maze2d.get_maze("medium").maze_map))
     lines += ["", "| parameter | D4RL | ours |", "|---|---|---|"]
     lines += [f"| {name} | {D4RL_MODEL[name]} | {ours_model[name]} |" for name in D4RL_MODEL]
     lines += ["", "| maze | model | our controller, dense (± s.e.) | D4RL controller |", "|---|---|---|---|"]
     for maze in ("umaze", "medium"):
         for variant in VARIANTS:
-            mean, se = measure(maze, episodes, variant_model(maze, variant))["controller dense"]
+            mean, se = (controller_dense[maze] if variant == "as is"
+                        else measure(maze, episodes, variant_model(maze, variant))["controller dense"])
             lines.append(f"| {maze} | {variant} | {mean:.1f} ± {se:.1f} | {D4RL_REFERENCE[maze]['dense'][1]:.1f} |")
     return "\n".join(lines) + "\n"
 

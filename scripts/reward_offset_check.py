@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +43,6 @@ def eval_return(store: ArtifactStore, key: str) -> float | None:
 
 def cells(workflow: str, overrides: list[str], store: ArtifactStore) -> dict[tuple[str, int], dict]:
     """{(method, seed): {"mean_over_std", "positive", "return", "learned"}} for every evaluated cell."""
-    from dataclasses import replace
-
     dag = build_dag(load_sweep(workflow, overrides))
     datasets: dict[str, object] = {}
     out: dict[tuple[str, int], dict] = {}
