@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 
+from opal_pipeline.reporting.results_data import cpu_model
 from opal_pipeline.stages.behaviour import behaviour_params, checkpoint_folder, export_levels, make_run
 
 
@@ -30,11 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--export", type=Path, default=None,
                         help="instead of training: write the levels reached so far into this folder")
     parser.add_argument("--command", default="", help="with --export: the training command to record")
+    parser.add_argument("--machine", default="",
+                        help="with --export: how it trained (load, other jobs); the CPU model is added")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     params = behaviour_params(args.env, args.seed)
     if args.export is not None:
-        provenance = export_levels(args.store, params, args.export, args.command)
+        machine = f"{cpu_model()}, torch 1 thread" + (f", {args.machine}" if args.machine else "")
+        provenance = export_levels(args.store, params, args.export, args.command, machine)
         print(json.dumps(provenance["levels"], indent=1))
         return 0
     folder = checkpoint_folder(args.store, params)

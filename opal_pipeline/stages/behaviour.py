@@ -125,11 +125,12 @@ STAGE = StageDef("behaviour", VERSION, run, BehaviourParams, memory_mb=2048)
 # ---------------------------------------------------------------- shipping a run's levels
 
 def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_command: str,
-                  episodes: int = 50) -> dict[str, Any]:
+                  machine: str, episodes: int = 50) -> dict[str, Any]:
     """Write the level folder of the (possibly unfinished) run of `params` into `out`, plus
-    provenance.json: the command, training wall time and step rate, and per shipped level its
-    checkpoint step, the mean return of `episodes` sampled-action episodes (what its data
-    looks like) and the recorded band. Unfinished runs ship medium only (expert = published)."""
+    provenance.json: the command, the `machine` it trained on (CPU model, threads, load),
+    training wall time and step rate, and per shipped level its checkpoint step, the mean
+    return of `episodes` sampled-action episodes (what its data looks like) and the recorded
+    band. Unfinished runs ship medium only (expert = published)."""
     from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND, BehaviourPolicy
     from opal_pipeline.evaluation.rollouts import rollout_returns
 
@@ -153,13 +154,13 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
                          "in_band": None if band is None else bool(band[0] <= mean <= band[1]),
                          "check_band": [mean - margin, mean + margin], "check_episodes": CHECK_EPISODES}
     provenance = {
-        "env_id": spec.env_id, "stage_key": behaviour_key(params), "params": params,
+        "env_id": spec.env_id, "stage_key": behaviour_key(params), "params": params.key_fields(),
         "train_command": train_command, "training_wall_s": progress.wall_s, "steps": progress.step,
         "seconds_per_step": progress.wall_s / max(progress.step, 1), "finished": finished,
         "expert_return_used": expert,
         "expert_source": "this run's final evaluation" if finished else spec.published_source,
         "levels": shipped,
-        "cpu": "Intel Xeon (AVX-512, model 167), 2 cores shared with other jobs, torch 1 thread, nice 19",
+        "cpu": machine,
     }
     (Path(out) / "provenance.json").write_text(json.dumps(provenance, indent=1, sort_keys=True))
     return provenance

@@ -200,6 +200,28 @@ def test_cli_train_behaviour_trains_in_the_store_then_builds(tmp_path, monkeypat
     assert (tmp_path / "store" / "checkpoints" / "behaviour" / behaviour.behaviour_key(tiny)).is_dir()
 
 
+@pytest.mark.slow
+@pytest.mark.mujoco
+def test_export_ships_a_runs_levels_with_their_provenance(tmp_path):
+    """What scripts/train_behaviour.py --export writes: the level folder plus provenance.json
+    naming the command, the machine, and each level's sampled-action return against its band."""
+    from opal_pipeline.stages import behaviour
+
+    params = behaviour.behaviour_params("hopper", 0, sac=SMALL, online=TINY_ONLINE)
+    behaviour.make_run(params, behaviour.checkpoint_folder(tmp_path, params)).run()
+    out = tmp_path / "shipped"
+    provenance = behaviour.export_levels(tmp_path, params, out, "train it so", "a test CPU x2", episodes=3)
+    assert provenance["finished"] and provenance["cpu"] == "a test CPU x2"
+    assert provenance["train_command"] == "train it so" and provenance["steps"] == 300
+    assert set(provenance["levels"]) == {"medium", "expert"} == set(lib.read_levels(out))
+    medium = provenance["levels"]["medium"]
+    assert medium["eval_episodes"] == 3 and medium["in_band"] == (medium["band"][0] <= medium["eval_return"]
+                                                                  <= medium["band"][1])
+    assert provenance["levels"]["expert"]["band"] is None
+    assert json.loads((out / "provenance.json").read_text()) == json.loads(json.dumps(provenance))
+    assert len(lib.build("hopper", "medium-replay", 10**6, 0, out)) == medium["step"]
+
+
 # ---------------------------------------------------------------- shipped weights
 
 SHIPPED = [(env, level) for env in recipes.BEHAVIOUR_ENVS
