@@ -1,6 +1,10 @@
 """Plot a behaviour run's training curve (evaluation return vs env steps) from its progress.json.
 
-    python scripts/plot_behaviour_curve.py hopper PROGRESS_JSON docs/behaviour/hopper-sac-curve.png
+    python scripts/plot_behaviour_curve.py hopper opal_pipeline/data/behaviour_policies/hopper/progress.json \
+        docs/behaviour/hopper-sac-curve.png
+
+The title names the machine from the provenance.json beside progress.json (a shipped level
+folder), else this machine's CPU model.
 """
 
 from __future__ import annotations
@@ -17,12 +21,29 @@ import numpy as np  # noqa: E402
 
 from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND, MEDIUM_FRACTION, PUBLISHED_1M_BAND, get_behaviour_env  # noqa: E402
 
-CPU = "Intel Xeon (AVX-512, model 167), 2 cores shared with other jobs"
+
+
+def chosen_levels(progress_path: Path) -> dict[str, int]:
+    """{level: checkpoint step} from the levels.json beside progress.json, if any."""
+    levels = progress_path.parent / "levels.json"
+    if not levels.is_file():
+        return {}
+    return {name: int(level["step"]) for name, level in json.loads(levels.read_text())["levels"].items()}
+
+
+def machine_of(progress_path: Path) -> str:
+    provenance = progress_path.parent / "provenance.json"
+    if provenance.is_file():
+        return json.loads(provenance.read_text()).get("cpu", "")
+    from opal_pipeline.reporting.results_data import cpu_model
+
+    return cpu_model()
 
 
 def main(env: str, progress_path: str, out: str) -> None:
     spec = get_behaviour_env(env)
     progress = json.loads(Path(progress_path).read_text())
+    machine = machine_of(Path(progress_path))
     steps = np.array([e["step"] for e in progress["evaluations"]])
     returns = [np.array(e["returns"]) for e in progress["evaluations"]]
     mean = np.array([r.mean() for r in returns])
@@ -36,9 +57,14 @@ def main(env: str, progress_path: str, out: str) -> None:
     if env in PUBLISHED_1M_BAND:
         low, high = PUBLISHED_1M_BAND[env]
         ax.axhspan(low, high, color="C2", alpha=0.08, label="published SAC at 1M steps (CleanRL, 5 seeds)")
+    levels = chosen_levels(Path(progress_path))
+    for name, step in levels.items():
+        ax.axvline(step, color="C3", ls=":", lw=1)
+        ax.annotate(f"{name} (step {step:,})", (step, ax.get_ylim()[1]), fontsize=7, rotation=90,
+                    va="top", ha="right", color="C3")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
-    ax.set_title(f"{spec.env_id} SAC, {progress['step']:,} steps in {progress['wall_s'] / 3600:.2f} h\n{CPU}",
+    ax.set_title(f"{spec.env_id} SAC, {progress['step']:,} steps in {progress['wall_s'] / 3600:.2f} h\n{machine}",
                  fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
