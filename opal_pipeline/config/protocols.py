@@ -57,6 +57,14 @@ PAPER_PRESET: dict[str, Any] = {
     },
 }
 
+# Rounds and AWR iterations go by environment in the paper ("15 for Hopper and Halfcheetah"),
+# not by dataset, so the D4RL-recipe levels (issue 22) take their env's. Walker2d is not in the
+# paper; by its rule (N "based on the size of the dimension of observation space") it takes
+# HalfCheetah's, whose observations are as wide (17).
+_HOPPER: dict[str, Any] = {"reward": {"rounds": 15}, "rl": {"updates": 400}}
+_HALFCHEETAH: dict[str, Any] = {"reward": {"rounds": 15}, "rl": {"updates": 1000}}
+_D4RL_LEVELS = ("medium", "medium-replay", "medium-expert", "expert")
+
 PAPER_TASK_PRESETS: dict[str, dict[str, Any]] = {
     # Rounds N: Table 2's caption (umaze 5, medium 10, HalfCheetah 15; hopper 15 in the
     # appendix's AWR/CQL table). AWR iterations: appendix ("400 ... Maze2D-Umaze, Maze2D-Medium,
@@ -65,8 +73,11 @@ PAPER_TASK_PRESETS: dict[str, dict[str, Any]] = {
     # The authors' pool is N / 50 // 10 snippets and 5 pairs each: 4,000 / 20,000 on medium's 2M.
     "maze2d-medium": {"reward": {"rounds": 10}, "rl": {"updates": 400},
                       "queries": {"pool_snippets": 4000, "pool_pairs": 20000}},
-    "halfcheetah-random": {"reward": {"rounds": 15}, "rl": {"updates": 1000}},
-    "hopper-random": {"reward": {"rounds": 15}, "rl": {"updates": 400}},
+    "halfcheetah-random": _HALFCHEETAH,
+    "hopper-random": _HOPPER,
+    **{f"hopper-{level}": _HOPPER for level in _D4RL_LEVELS},
+    **{f"halfcheetah-{level}": _HALFCHEETAH for level in _D4RL_LEVELS},
+    "walker2d-medium-replay": _HALFCHEETAH,
 }
 """The paper's per-task settings, layered over PAPER_PRESET for that task."""
 

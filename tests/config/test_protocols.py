@@ -114,6 +114,20 @@ def test_paper_rounds_and_awr_iterations_per_task(tmp_path):
     assert one.protocol_overrides == ("halfcheetah-random:rl.updates",)  # the workflow's 400 wins there
 
 
+def test_d4rl_levels_take_their_environments_rounds_and_iterations(tmp_path):
+    """The paper's N goes by environment: hopper-medium runs 15 rounds as hopper-random does
+    (it ran 10, the schema default, before this preset existed)."""
+    from opal_pipeline.data.tasks import TASKS
+
+    levels = [t for t in TASKS if t.split("-")[0] in ("hopper", "halfcheetah", "walker2d") and not t.endswith("-random")]
+    assert {"hopper-medium", "hopper-medium-replay", "halfcheetah-medium", "walker2d-medium-replay"} <= set(levels)
+    text = BASE.replace("[maze2d-umaze]", "[" + ", ".join(levels) + "]")
+    sweep = load_sweep(write(tmp_path, text), ["protocol=paper"])
+    got = {t: (s.reward.rounds, s.rl.updates) for t, s in sweep.settings.items()}
+    assert got == {t: (15, 400 if t.startswith("hopper") else 1000) for t in levels}
+    assert sweep.protocol_overrides == ()
+
+
 def test_tiny_workflow_under_paper_records_what_it_shrinks(tiny_workflow):
     sweep = load_sweep(tiny_workflow, ["protocol=paper", "algorithms=[bc]"])
     assert {"reward.rounds", "rl.updates", "rl.batch_size", "queries.pool_snippets"} <= set(sweep.protocol_overrides)
