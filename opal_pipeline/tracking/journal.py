@@ -2,14 +2,14 @@
 
 `JournaledTracker` wraps the real tracker (built lazily by `connect`, so a sweep may even
 start while the server is down). Each call becomes a record: appended (and fsynced) to
-``<store>/tracking-journal/<id>.jsonl``, queued in memory, then sent in order. When sending
-fails because the server is unreachable (connection refused or timed out, SQLite locked),
-the driver carries on computing: one warning is printed, the records wait, and sending is
-tried again on later calls with exponential backoff (2 s doubling to 60 s). When the server
-answers again the queue is flushed and one line says so. `finish_sweep` waits up to
-`flush_wait_s` for the server; records still unsent then stay in the journal, and the next
-run on this store replays them first (journals of drivers that are gone: each live driver
-holds a lock on its own).
+``<store>/tracking-journal/<destination>-<id>.jsonl``, queued in memory, then sent in order.
+When sending fails because the server is unreachable (connection refused or timed out, SQLite
+locked), the driver carries on computing: one warning is printed, the records wait, and
+sending is tried again on later calls with exponential backoff (2 s doubling to 60 s). When
+the server answers again the queue is flushed and one line says so. `finish_sweep` waits up
+to `flush_wait_s` for the server; records still unsent then stay in the journal, and the next
+run on this store that logs to the same server replays them first (journals of drivers that
+are gone: each live driver holds a lock on its own).
 
 Nothing lost, nothing doubled: a record leaves the journal only after the server accepted
 it (a "done" line follows it); a record is sent again only when its first reply was lost,
@@ -25,6 +25,7 @@ wait, and two drivers of one sweep never both create a run or log a point.
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import time
@@ -72,12 +73,22 @@ def quick_failing_http() -> None:
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "15")
 
 
-class Journal:
-    """This driver's append-only record file: {"seq", "op", "args", "ts"} lines, then {"done": seq}."""
+def destination_tag(tracking_uri: str) -> str:
+    """A short name of the tracking server a journal's records are for ("u" + 8 hex digits of the
+    URI, a sqlite path made absolute): a run replays only the journals of its own server, so two
+    sweeps of one store that log to different databases never take each other's records."""
+    lock = sqlite_lock_path(tracking_uri)
+    canonical = f"sqlite:///{lock.with_suffix('').resolve()}" if lock is not None else tracking_uri.rstrip("/")
+    return "u" + hashlib.sha256(canonical.encode()).hexdigest()[:8]
 
-    def __init__(self, folder: Path):
+
+class Journal:
+    """This driver's append-only record file: {"seq", "op", "args", "ts"} lines, then {"done": seq}.
+    Its name starts with the destination's tag (`destination_tag`)."""
+
+    def __init__(self, folder: Path, tag: str):
         folder.mkdir(parents=True, exist_ok=True)
-        self.path = folder / f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{uuid.uuid4().hex[:6]}.jsonl"
+        self.path = folder / f"{tag}-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}-{uuid.uuid4().hex[:6]}.jsonl"
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         fcntl.lockf(self.fd, fcntl.LOCK_EX)  # "this journal's driver is alive"
 
@@ -100,26 +111,62 @@ def _parse(line: str) -> dict | None:
     return entry if isinstance(entry, dict) else None
 
 
-def adopt_orphans(folder: Path, own: Path) -> list[dict]:
-    """Unsent records of journals whose drivers are gone (their lock is free), oldest first;
-    their files are removed. Run and cell openings are kept even when sent: later records of
-    those runs need them (opening is idempotent: runs are found by tag)."""
+def adopt_orphans(folder: Path, own: Path, tag: str) -> list[dict]:
+    """Unsent records of the journals for destination `tag` whose drivers are gone (their lock
+    is free), oldest first; their files are removed. Journals named before tags existed (a
+    digit first) are adopted by any destination, as they were then. Run and cell openings are
+    kept even when sent: later records of those runs need them (opening is idempotent: runs
+    are found by tag).
+
+    Two drivers starting at once may both see an orphan: the one that takes its lock reads it
+    and unlinks it before letting go, so the other finds the file gone (or another file under
+    that name) and leaves it; no record is adopted twice."""
     records: list[dict] = []
-    for path in sorted(folder.glob("*.jsonl")):
-        if path == own:
+    for path in sorted(folder.glob("*.jsonl"), key=_started):
+        if path == own or not (path.name.startswith(f"{tag}-") or path.name[:1].isdigit()):
             continue
-        fd = os.open(path, os.O_RDWR)
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except FileNotFoundError:
+            continue  # adopted by another driver since the listing
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            if not _same_file(fd, path):
+                continue  # unlinked by the driver that held the lock before us
+            lines = [entry for entry in map(_parse, _read_all(fd).splitlines()) if entry is not None]
+            done = {line["done"] for line in lines if "done" in line}
+            records += [r for r in lines
+                        if "op" in r and (r["seq"] not in done or r["op"] in ("start_sweep", "start_cell"))]
+            path.unlink()
         except OSError:
-            os.close(fd)
             continue  # a live driver's journal
-        lines = [entry for entry in map(_parse, path.read_text().splitlines()) if entry is not None]
-        done = {line["done"] for line in lines if "done" in line}
-        records += [r for r in lines if "op" in r and (r["seq"] not in done or r["op"] in ("start_sweep", "start_cell"))]
-        path.unlink()
-        os.close(fd)
+        finally:
+            os.close(fd)
     return records
+
+
+def _read_all(fd: int) -> str:
+    """The whole file open as `fd`, read through that descriptor: opening and closing another
+    one (Path.read_text) would drop this process's lockf lock on the file (POSIX locks go with
+    any close), letting a second driver adopt the journal before it is unlinked."""
+    chunks = []
+    os.lseek(fd, 0, os.SEEK_SET)
+    while chunk := os.read(fd, 1 << 20):
+        chunks.append(chunk)
+    return b"".join(chunks).decode(errors="replace")  # a killed write may end mid-character
+
+
+def _started(path: Path) -> str:
+    """A journal's name without its destination tag: its start time first, so it sorts by age."""
+    return path.name.split("-", 1)[1] if path.name.startswith("u") else path.name
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether `path` still names the file open as `fd`."""
+    try:
+        return os.stat(path).st_ino == os.fstat(fd).st_ino
+    except FileNotFoundError:
+        return False
 
 
 class JournaledTracker:
@@ -137,14 +184,15 @@ class JournaledTracker:
             else flush_wait_s
         self.backoff_first, self.backoff_max = backoff_s
         folder = Path(store_root) / JOURNAL_DIR
-        self.journal = Journal(folder)
+        tag = destination_tag(tracking_uri)
+        self.journal = Journal(folder, tag)
         self.pending: deque[dict] = deque()
         self.seq = 0
         self.next_try = 0.0
         self.delay = self.backoff_first
         self.outage_since: float | None = None
         self.sent = 0
-        orphans = adopt_orphans(folder, self.journal.path)
+        orphans = adopt_orphans(folder, self.journal.path, tag)
         for record in orphans:
             self._record(record["op"], record["args"], record["ts"])
         if orphans:

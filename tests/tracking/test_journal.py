@@ -62,3 +62,79 @@ def test_only_unreachable_errors_are_retried():
     assert is_unreachable(ConnectionError("x"))
     assert is_unreachable(RuntimeError("API request to http://h/api failed: Max retries exceeded"))
     assert not is_unreachable(ValueError("Invalid metric name: 'a b'"))
+
+
+def _leave_unsent_journal(tmp_path, uri):
+    """A driver of `uri` whose server never answered: its journal stays behind."""
+    dead = FlakyTracker()
+    dead.down = True
+    tracker = JournaledTracker(lambda: dead, tmp_path, tracking_uri=uri, printer=lambda m: None, flush_wait_s=0)
+    tracker.start_sweep("s", "name", {}, {})
+    tracker.finish_sweep("FINISHED")
+
+
+def test_a_journal_is_replayed_only_by_a_run_that_logs_to_its_server(tmp_path):
+    _leave_unsent_journal(tmp_path, "http://a:5000")
+    other = FlakyTracker()
+    JournaledTracker(lambda: other, tmp_path, tracking_uri="http://b:5000", printer=lambda m: None,
+                     flush_wait_s=0).finish_sweep("FINISHED")
+    assert [op for op, _ in other.calls] == ["finish_sweep"]  # b's own record only
+    assert len(list((tmp_path / JOURNAL_DIR).glob("*.jsonl"))) == 1
+    same = FlakyTracker()
+    JournaledTracker(lambda: same, tmp_path, tracking_uri="http://a:5000/", printer=lambda m: None,
+                     flush_wait_s=0).finish_sweep("FINISHED")
+    assert [op for op, _ in same.calls] == ["start_sweep", "finish_sweep", "finish_sweep"]
+    assert not list((tmp_path / JOURNAL_DIR).glob("*.jsonl"))
+
+
+def test_a_sqlite_destination_is_named_by_its_absolute_path(tmp_path, monkeypatch):
+    from opal_pipeline.tracking.journal import destination_tag
+
+    monkeypatch.chdir(tmp_path)
+    assert destination_tag("sqlite:///runs/x.db") == destination_tag(f"sqlite:///{tmp_path}/runs/x.db")
+    assert destination_tag("sqlite:///runs/x.db") != destination_tag("sqlite:///runs/y.db")
+
+
+def test_a_journal_named_before_destinations_is_replayed_by_any_run(tmp_path):
+    _leave_unsent_journal(tmp_path, "http://a:5000")
+    journal = next((tmp_path / JOURNAL_DIR).glob("*.jsonl"))
+    journal.rename(journal.with_name(journal.name.split("-", 1)[1]))  # the old name: time-pid-id
+    any_run = FlakyTracker()
+    JournaledTracker(lambda: any_run, tmp_path, tracking_uri="http://b:5000", printer=lambda m: None,
+                     flush_wait_s=0).finish_sweep("FINISHED")
+    assert [op for op, _ in any_run.calls] == ["start_sweep", "finish_sweep", "finish_sweep"]
+
+
+def _adopt_in_child(folder, own, start, out):
+    from opal_pipeline.tracking.journal import adopt_orphans
+
+    start.wait()
+    try:
+        out.put(len(adopt_orphans(folder, own, "uabc")))
+    except Exception as err:  # noqa: BLE001 - the parent reports it
+        out.put(repr(err))
+
+
+def test_two_drivers_starting_at_once_adopt_each_orphan_once(tmp_path):
+    """Two sweeps started together on one store (the case that crashed with FileNotFoundError
+    when both saw the same orphan): every orphan's records go to exactly one of them."""
+    import json
+    import multiprocessing
+
+    folder = tmp_path / JOURNAL_DIR
+    folder.mkdir()
+    for i in range(400):
+        (folder / f"uabc-20260101T0000{i:03d}-1-x.jsonl").write_text(json.dumps(
+            {"seq": 1, "op": "log_stage", "args": [i], "ts": i}) + "\n")
+    context = multiprocessing.get_context("fork")
+    start, out = context.Event(), context.Queue()
+    children = [context.Process(target=_adopt_in_child, args=(folder, folder / f"own{k}.jsonl", start, out))
+                for k in range(2)]
+    for child in children:
+        child.start()
+    start.set()
+    got = [out.get(timeout=60) for _ in children]
+    for child in children:
+        child.join(timeout=60)
+    assert all(isinstance(n, int) for n in got), got
+    assert sum(got) == 400 and not list(folder.glob("*.jsonl"))
