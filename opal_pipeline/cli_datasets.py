@@ -40,12 +40,14 @@ def _summary(data: TransitionDataset) -> str:
 
 
 def list_datasets() -> None:
-    """Every task: name, family, default size, source and reference scores."""
+    """Every task: name, family, default size (or what it waits for), source and reference scores."""
+    from opal_pipeline.data.behaviour_library import listed_size
     from opal_pipeline.data.tasks import TASKS
 
     rows = [("task", "family", "size", "source", "reference scores")]
     for task in TASKS.values():
-        size = "needs data" if task.needs_data else f"{task.default_steps:,}"
+        size = "needs data" if task.needs_data else (listed_size(task.name, task.default_steps)
+                                                     or f"{task.default_steps:,}")
         refs = ", ".join(f"{k} {v:.4g}" for k, v in task.reference_scores.items()) or "-"
         rows.append((task.name, task.family, size, task.source, refs))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]

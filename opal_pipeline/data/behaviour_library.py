@@ -199,6 +199,24 @@ def reference_scores(task: str) -> dict[str, float]:
     return out
 
 
+def listed_size(name: str, default_steps: int) -> str | None:
+    """A D4RL level's size as `datasets list` shows it: the rows it holds once its behaviour
+    policy is shipped (medium-replay: the buffer as it is), else which levels are not trained
+    yet; None for other tasks."""
+    level = dataset_level(name)
+    if level is None:
+        return None
+    folder = shipped_folder(level[0])
+    lacking = missing(*level, folder)
+    if lacking:
+        return f"not trained ({', '.join(lacking)})"
+    if level[1] == "medium-replay":
+        import pyarrow.parquet as pq
+
+        return f"{pq.read_metadata(folder / REPLAY_FILE).num_rows:,} (buffer)"
+    return f"{default_steps:,}"
+
+
 def dataset_level(name: str) -> tuple[str, str] | None:
     """('hopper', 'medium-replay') for 'hopper-medium-replay'; None for other task names."""
     from opal_pipeline.data.d4rl_recipes import BEHAVIOUR_ENVS

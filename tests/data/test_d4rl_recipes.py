@@ -148,6 +148,14 @@ def test_cli_lists_the_nine():
     result = CliRunner().invoke(app, ["datasets", "list"])
     assert result.exit_code == 0
     assert all(name in result.output for name in NINE)
+    lines = {line.split()[0]: line for line in result.output.splitlines() if line.strip()}
+    for name in NINE:  # each level says whether it can be built, and a buffer its own size
+        env, level = lib.dataset_level(name)
+        lacking = lib.missing(env, level, lib.shipped_folder(env))
+        assert ("not trained" in lines[name]) == bool(lacking), lines[name]
+        if level == "medium-replay" and not lacking:
+            rows = len(lib.build(env, level, 10**7, 0))
+            assert f"{rows:,} (buffer)" in lines[name], lines[name]
 
 
 # ---------------------------------------------------------------- stage, level folders
