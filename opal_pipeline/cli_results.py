@@ -2,10 +2,12 @@
 
     opal-pipe results export WORKFLOW --part table2-umaze [--store stores] [--command "..."] [--wall-time S]
     opal-pipe results build [--data docs/results/data] [--out docs/results]
+    opal-pipe results behaviour [--out docs/behaviour/README.md]
 
 `export` reads the finished cells of a sweep from the store (nothing is run) and writes
 `<data>/<part>.csv` plus its provenance `<data>/<part>.meta.json`; exporting a part again
-replaces both. `build` rebuilds every table and figure from all parts.
+replaces both. `build` rebuilds every table and figure from all parts. `behaviour` writes the
+page of the shipped SAC behaviour levels from their provenance files.
 """
 
 from __future__ import annotations
@@ -102,6 +104,19 @@ def build(
         fail(str(err))
     typer.echo(f"{len(result.tables)} tables and {len(result.figures)} figures from {len(result.parts)} parts "
                f"written under {out}/ (index.md)")
+
+
+@results_app.command("behaviour")
+def behaviour(
+    out: Path = typer.Option(Path("docs/behaviour/README.md"), "--out", help="the page to write"),
+) -> None:
+    """Write the behaviour-policy page from the shipped level folders' provenance."""
+    from opal_pipeline.reporting.behaviour_summary import behaviour_summary
+    from opal_pipeline.store.atomic import atomic_output
+
+    with atomic_output(out) as tmp:
+        tmp.write_text(behaviour_summary())
+    typer.echo(f"{out} written from opal_pipeline/data/behaviour_policies/")
 
 
 def register(app: typer.Typer) -> None:

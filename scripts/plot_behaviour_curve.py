@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -64,7 +65,8 @@ def main(env: str, progress_path: str, out: str) -> None:
                     va="top", ha="right", color="C3")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("return")
-    ax.set_title(f"{spec.env_id} SAC, {progress['step']:,} steps in {progress['wall_s'] / 3600:.2f} h\n{machine}",
+    ax.set_title(f"{spec.env_id} SAC, {progress['step']:,} steps in {progress['wall_s'] / 3600:.2f} h\n"
+                 + "\n".join(textwrap.wrap(machine, 80)),
                  fontsize=9)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()

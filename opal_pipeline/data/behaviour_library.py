@@ -211,10 +211,15 @@ def listed_size(name: str, default_steps: int) -> str | None:
     if lacking:
         return f"not trained ({', '.join(lacking)})"
     if level[1] == "medium-replay":
-        import pyarrow.parquet as pq
-
-        return f"{pq.read_metadata(folder / REPLAY_FILE).num_rows:,} (buffer)"
+        return f"{replay_rows(folder):,} (buffer)"
     return f"{default_steps:,}"
+
+
+def replay_rows(folder: Path) -> int:
+    """Transitions in a level folder's medium-replay buffer (read from the Parquet footer)."""
+    import pyarrow.parquet as pq
+
+    return pq.read_metadata(Path(folder) / REPLAY_FILE).num_rows
 
 
 def dataset_level(name: str) -> tuple[str, str] | None:
