@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from opal_pipeline.data.d4rl_recipes import (
+    BEHAVIOUR_ENVS,
     BehaviourPolicy,
     get_behaviour_env,
     rollout,
@@ -77,15 +78,22 @@ def needed_levels(level: str) -> tuple[str, ...]:
 
 def training_estimate(task: str) -> str:
     """How long training `task`'s SAC to 1M steps takes here, from the measured step rate."""
-    rate = read_provenance(shipped_folder(task)).get("seconds_per_step")
-    basis = f"measured here on {task}"
-    if rate is None:
-        rate = read_provenance(shipped_folder("hopper")).get("seconds_per_step", FALLBACK_SECONDS_PER_STEP)
-        basis = "the Hopper-v5 rate measured here (similar network sizes)"
+    rates = {env: rate for env in BEHAVIOUR_ENVS
+             if (rate := read_provenance(shipped_folder(env)).get("seconds_per_step")) is not None}
+    rate, basis = rates.get(task), f"measured here on {task}"
+    if rate is None and rates:  # another env's run, the least loaded one (same network sizes)
+        other = min(rates, key=rates.get)
+        rate, basis = rates[other], f"the {get_behaviour_env(other).env_id} rate measured here (same network sizes)"
+    elif rate is None:
+        rate, basis = FALLBACK_SECONDS_PER_STEP, "about 100 SAC updates/s on one core"
     hours = TOTAL_STEPS * rate / 3600.0
+    reached = {env: info["step"] for env in BEHAVIOUR_ENVS
+               if (info := read_provenance(shipped_folder(env)).get("levels", {}).get("medium"))}
+    medium = ("medium came at step " + ", ".join(f"{step:,} ({env})" for env, step in reached.items())
+              if reached else "medium usually comes within the first 10-20%")
     return (f"training SAC on {get_behaviour_env(task).env_id} for {TOTAL_STEPS:,} steps takes about "
-            f"{hours:.1f} h on this machine ({rate * 1000:.1f} s per 1,000 steps, {basis}); medium is "
-            f"usually reached within the first 10-20%")
+            f"{hours:.1f} h on this machine ({rate * 1000:.1f} s per 1,000 steps, {basis}); {medium} "
+            "of the runs trained here")
 
 
 def missing(task: str, level: str, folder: Path) -> list[str]:
