@@ -20,25 +20,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from opal_pipeline.data.behaviour_library import read_levels, read_provenance  # noqa: E402
 from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND, MEDIUM_FRACTION, PUBLISHED_1M_BAND, get_behaviour_env  # noqa: E402
+from opal_pipeline.reporting.results_data import cpu_model  # noqa: E402
 
 
 
 def chosen_levels(progress_path: Path) -> dict[str, int]:
     """{level: checkpoint step} from the levels.json beside progress.json, if any."""
-    levels = progress_path.parent / "levels.json"
-    if not levels.is_file():
-        return {}
-    return {name: int(level["step"]) for name, level in json.loads(levels.read_text())["levels"].items()}
+    return {name: int(level["step"]) for name, level in read_levels(progress_path.parent).items()}
 
 
 def machine_of(progress_path: Path) -> str:
-    provenance = progress_path.parent / "provenance.json"
-    if provenance.is_file():
-        return json.loads(provenance.read_text()).get("cpu", "")
-    from opal_pipeline.reporting.results_data import cpu_model
-
-    return cpu_model()
+    """The machine the provenance.json beside progress.json names, else this CPU's model."""
+    return read_provenance(progress_path.parent).get("cpu") or cpu_model()
 
 
 def main(env: str, progress_path: str, out: str) -> None:

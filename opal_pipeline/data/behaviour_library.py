@@ -78,8 +78,8 @@ def needed_levels(level: str) -> tuple[str, ...]:
 
 def training_estimate(task: str) -> str:
     """How long training `task`'s SAC to 1M steps takes here, from the measured step rate."""
-    rates = {env: rate for env in BEHAVIOUR_ENVS
-             if (rate := read_provenance(shipped_folder(env)).get("seconds_per_step")) is not None}
+    provenances = {env: read_provenance(shipped_folder(env)) for env in BEHAVIOUR_ENVS}
+    rates = {env: p["seconds_per_step"] for env, p in provenances.items() if "seconds_per_step" in p}
     rate, basis = rates.get(task), f"measured here on {task}"
     if rate is None and rates:  # another env's run, the least loaded one (same network sizes)
         other = min(rates, key=rates.get)
@@ -87,8 +87,7 @@ def training_estimate(task: str) -> str:
     elif rate is None:
         rate, basis = FALLBACK_SECONDS_PER_STEP, "about 100 SAC updates/s on one core"
     hours = TOTAL_STEPS * rate / 3600.0
-    reached = {env: info["step"] for env in BEHAVIOUR_ENVS
-               if (info := read_provenance(shipped_folder(env)).get("levels", {}).get("medium"))}
+    reached = {env: info["step"] for env, p in provenances.items() if (info := p.get("levels", {}).get("medium"))}
     medium = ("medium came at step " + ", ".join(f"{step:,} ({env})" for env, step in reached.items())
               if reached else "medium usually comes within the first 10-20%")
     return (f"training SAC on {get_behaviour_env(task).env_id} for {TOTAL_STEPS:,} steps takes about "

@@ -131,6 +131,10 @@ def adopt_orphans(folder: Path, own: Path, tag: str) -> list[dict]:
             continue  # adopted by another driver since the listing
         try:
             fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue  # a live driver's journal
+        try:
             if not _same_file(fd, path):
                 continue  # unlinked by the driver that held the lock before us
             lines = [entry for entry in map(_parse, _read_all(fd).splitlines()) if entry is not None]
@@ -138,8 +142,6 @@ def adopt_orphans(folder: Path, own: Path, tag: str) -> list[dict]:
             records += [r for r in lines
                         if "op" in r and (r["seq"] not in done or r["op"] in ("start_sweep", "start_cell"))]
             path.unlink()
-        except OSError:
-            continue  # a live driver's journal
         finally:
             os.close(fd)
     return records
