@@ -26,7 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
-from benchmarks.common import Report, cpu_count, loadavg  # noqa: E402
+from benchmarks.common import Report, loadavg  # noqa: E402
+from opal_pipeline.reporting.results_data import cpu_model  # noqa: E402
 
 # name -> floor. A ratio above 1 means "ours is faster" (or "at/above the bound") unless its
 # line says otherwise.
@@ -88,7 +89,7 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"opal-pipe benchmarks ({'quick' if args.quick else 'full'}): torch {torch.__version__}, "
-          f"{cpu_count()} CPUs, load average {loadavg()}", flush=True)
+          f"{cpu_model()}, load average {loadavg()}", flush=True)
     report, crashed, start = Report(), [], time.perf_counter()
     for group in args.only:
         t0 = time.perf_counter()

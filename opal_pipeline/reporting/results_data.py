@@ -67,14 +67,32 @@ class ResultsDataError(ValueError):
     """A results CSV that is not in the expected shape; the message names file, row and field."""
 
 
-def cpu_model() -> str:
-    """The CPU's model name (floats differ by CPU, so every figure carries it)."""
+def cpu_model(cpuinfo: str | None = None) -> str:
+    """The CPU, e.g. "Intel(R) Xeon(R) Processor @ 2.00GHz (family 6 model 85, AVX-512) x2": model
+    name, family and model number, widest vector ISA, CPU count. Floats and speeds differ by CPU, so
+    every figure carries it; the number matters because two different Xeons can share one model
+    name (sessions 5-7 ran on model 167, session 8 on model 85, 2.6x slower per thread).
+    cpuinfo: the text of /proc/cpuinfo (read when None)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()} x{os.cpu_count()}"
+        text = Path("/proc/cpuinfo").read_text() if cpuinfo is None else cpuinfo
     except OSError:
-        pass
+        text = ""
+    first: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            if first:
+                break  # the first processor's block is enough
+            continue
+        key, _, value = line.partition(":")
+        first.setdefault(key.strip(), value.strip())
+    if "model name" in first:
+        flags = set(first.get("flags", "").split())
+        isa = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("avx", "AVX"))
+                    if flag in flags), None)
+        detail = ", ".join(part for part in (
+            f"family {first['cpu family']} model {first['model']}" if "cpu family" in first and "model" in first
+            else None, isa) if part)
+        return f"{first['model name']}{f' ({detail})' if detail else ''} x{os.cpu_count()}"
     return f"{platform.processor() or platform.machine()} x{os.cpu_count()}"
 
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from opal_pipeline.reporting.results_data import ResultRow, ResultsDataError, read_all, read_part, write_part
+from opal_pipeline.reporting.results_data import (ResultRow, ResultsDataError, cpu_model, read_all, read_part,
+                                                  write_part)
 from opal_pipeline.reporting.results_index import build_results
 from opal_pipeline.reporting.results_tables import (bootstrap_interval, label_efficiency, normalized_scores, table1,
                                                      table2, table3)
@@ -237,3 +238,17 @@ def test_a_row_records_the_rows_its_dataset_held(tmp_path):
     pq.write_table(pa.table({"x": [1.0, 2.0, 3.0]}), tmp_path / DATASET_FILE)
     assert dataset_rows(SimpleNamespace(artifacts={"dataset": SimpleNamespace(file=lambda name: tmp_path / name)})) == 3
     assert dataset_rows(SimpleNamespace(artifacts={"dataset": None})) is None
+
+
+def test_cpu_model_tells_two_xeons_of_one_name_apart():
+    """Two Xeons share the model name "Intel(R) Xeon(R) Processor"; the family/model number and the
+    widest vector ISA tell them apart, read from the first processor's block only."""
+    block = ("processor\t: {i}\nmodel name\t: Intel(R) Xeon(R) Processor\ncpu family\t: 6\nmodel\t\t: {m}\n"
+             "flags\t\t: fpu sse avx avx2 {extra}\n\n")
+    older = cpu_model(block.format(i=0, m=85, extra="avx512f") + block.format(i=1, m=85, extra="avx512f"))
+    newer = cpu_model(block.format(i=0, m=167, extra="avx512f amx_tile"))
+    assert older.startswith("Intel(R) Xeon(R) Processor (family 6 model 85, AVX-512) x")
+    assert "model 167" in newer and older != newer
+    assert "(family 25 model 1, AVX2)" in cpu_model("model name : AMD EPYC\ncpu family : 25\nmodel : 1\n"
+                                                     "flags : avx avx2\n")
+    assert "(" not in cpu_model("")  # no /proc/cpuinfo: the platform name alone
