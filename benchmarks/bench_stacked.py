@@ -88,14 +88,20 @@ class SingleSteps:
 class StackedSteps:
     """The same steps of P policies as one stacked model."""
 
-    def __init__(self, params: dict, data: TransitionDataset, rewards: np.ndarray, steps: list[int]) -> None:
+    def __init__(self, params: dict, data: TransitionDataset, rewards: np.ndarray, steps: list[int],
+                 fields: frozenset[str] | None = None) -> None:
+        """fields: the batch fields the drawer gathers; default the stack's own (``reads``), as
+        train_stacked gathers them."""
         singles = [make_algorithm("awr", data.obs_dim, data.act_dim, params, s) for s in range(len(rewards))]
         self.stack = STACKS["awr"](singles, torch.device("cpu"))
         self.data = DatasetTensors.from_dataset(data, rewards[0])
         self.rewards = torch.from_numpy(rewards)
+        fields = self.stack.reads if fields is None else fields
         rows = {"observations": self.data.observations, "actions": self.data.actions,
                 "next_observations": self.data.next_observations, "terminals": self.data.terminals.float()}
-        self.drawer = BatchDrawer(rows, self.rewards, list(range(len(rewards))), BATCH, torch.device("cpu"))
+        self.drawer = BatchDrawer({k: v for k, v in rows.items() if k in fields},
+                                  self.rewards if "rewards" in fields else None,
+                                  list(range(len(rewards))), BATCH, torch.device("cpu"))
         self.drawer.extras = self.stack.prepare(self.data, self.rewards)
         self.steps = steps
 
@@ -203,6 +209,23 @@ def overhead_options(report: Report, quick: bool, p: int = 21) -> None:
                 f"{one / 30 * 1e3:.2f} ms per step ({one / two:.2f}x; shared machine, not asserted)")
 
 
+def read_fields_vs_all(report: Report, quick: bool, p: int = 9) -> None:
+    """Whole stacked AWR steps (paper, HalfCheetah sizes) whose drawer gathers only the fields AWR
+    reads (observations, actions, its returns and advantages) against one that also gathers next
+    observations, terminals and rewards, as every stacked drawer did before session 8. Same draws,
+    same floats; the gathers are random rows of a 50,000-row buffer, which miss the L2 cache."""
+    obs_dim, act_dim = INPUTS["halfcheetah"]
+    data = synthetic_dataset(ROWS, obs_dim, act_dim)
+    rewards = np.random.default_rng(1).standard_normal((p, ROWS)).astype(np.float32)
+    steps = step_indices(PAPER_PARAMS, 60)
+    every = frozenset({"observations", "actions", "next_observations", "terminals", "rewards"})
+    t = interleaved({"read": StackedSteps(PAPER_PARAMS, data, rewards, steps),
+                     "all": StackedSteps(PAPER_PARAMS, data, rewards, steps, fields=every)}, 5)
+    report.add(f"rl.stacked_{p}_read_fields_vs_all_fields.halfcheetah.paper", t["all"] / t["read"],
+               f"({p} policies: gathering AWR's fields {t['read'] / len(steps) * 1e3:.2f} ms vs every field "
+               f"{t['all'] / len(steps) * 1e3:.2f} ms per stacked step; 1 thread)")
+
+
 def compiled_stacked(report: Report, quick: bool, p: int = 21) -> None:
     """torch.compile of the stacked critic loss + backward (maze, paper): compile seconds against
     the time it saves per step."""
@@ -266,5 +289,6 @@ def run(report: Report, quick: bool) -> None:
         refresh_vs_separate(report, quick)
         gemm_share(report, quick)
         overhead_options(report, quick)
+        read_fields_vs_all(report, quick)
         compiled_stacked(report, quick)
         cql_critic_stacked(report, quick)

@@ -181,15 +181,19 @@ def main() -> None:
                               next_observations=obs[1:], terminals=torch.zeros(m, dtype=torch.bool),
                               timeouts=torch.zeros(m, dtype=torch.bool),
                               episode_ends=torch.arange(m) == m - 1, next_is_following=torch.ones(m, dtype=torch.bool))
-        prepare = cpu_time(lambda: algo.prepare(data), 2) / m * n
-        period = int(getattr(algo, "refresh_period", 0))
-        refreshes = 1 + (s.rl.updates - 1) // period if period else 1
+        train_rows = min(n, getattr(s.rl, "replay_buffer", None) or n)  # the authors' buffer, when set
+        prepare = cpu_time(lambda: algo.prepare(data), 2) / m * train_rows
+        config = getattr(algo, "config", None)
+        if getattr(config, "alternating", False):  # rl.updates counts AWR iterations (protocol paper)
+            gradient_updates, refreshes = s.rl.updates * config.updates_per_iteration, s.rl.updates + 1
+        else:
+            period = int(getattr(algo, "refresh_period", 0))
+            gradient_updates, refreshes = s.rl.updates, 1 + (s.rl.updates - 1) // period if period else 1
         side_by_side = concurrent_rate(algo_name, obs_dim, act_dim, s.rl.batch_size, cpu_count()) / rate
-        per_policy = (s.rl.updates / rate + refreshes * prepare) / side_by_side
+        per_policy = (gradient_updates / rate + refreshes * prepare) / side_by_side
         params = dict(s.rl.params.get(algo_name, {}))
         if getattr(s.rl, "batched_policies", True) and algo_name in STACKABLE and algo_name == "awr":
-            rows = min(n, getattr(s.rl, "replay_buffer", None) or n)
-            group, detail = stacked_group_seconds(algo_name, params, obs_dim, act_dim, policies, rows,
+            group, detail = stacked_group_seconds(algo_name, params, obs_dim, act_dim, policies, train_rows,
                                                   s.rl.updates, cpu_count())
             print(f"{task_name}: policies as one stacked group: {group / 3600:.2f} h wall ({detail})")
             stages["policy"] = stages.get("policy", 0) + group * cpu_count()
@@ -205,7 +209,7 @@ def main() -> None:
         rollout_returns(task.make_env, act, 5, 0, max_steps)
         per_eval = (time.perf_counter() - t0) / 5 * episodes
         stages["evaluate"] = stages.get("evaluate", 0) + (policies + 1) * per_eval
-        print(f"{task_name}: {n:,} transitions; {policies} policies x {s.rl.updates:,} {algo_name} updates "
+        print(f"{task_name}: {n:,} transitions; {policies} policies x {gradient_updates:,} {algo_name} updates "
               f"({rate:.0f} updates/s alone, x{side_by_side:.2f} with {cpu_count()} side by side; "
               f"{refreshes} refreshes of {prepare:.1f} s = "
               f"{refreshes * prepare / (per_policy * side_by_side):.0%} of a policy's {per_policy / 3600:.2f} h); "

@@ -178,14 +178,19 @@ def unstack_optimizer_state(
 @dataclass
 class StackedBatch:
     """Minibatches of P policies: observations, next_observations (P, B, D); actions (P, B, A);
-    rewards, terminals (P, B); extras: name -> (P, B)."""
+    rewards, terminals (P, B); extras: name -> (P, B). A field the algorithm does not read
+    (``_Stack.reads``) is None: it was never gathered."""
 
     observations: torch.Tensor
     actions: torch.Tensor
-    rewards: torch.Tensor
-    next_observations: torch.Tensor
-    terminals: torch.Tensor
+    rewards: torch.Tensor | None
+    next_observations: torch.Tensor | None
+    terminals: torch.Tensor | None
     extras: dict[str, torch.Tensor]
+
+
+ROW_FIELDS: tuple[str, ...] = ("observations", "actions", "next_observations", "terminals")
+"""The per-row fields a StackedBatch can carry (shared by all policies); "rewards" is per policy."""
 
 
 class BatchDrawer:
@@ -193,13 +198,17 @@ class BatchDrawer:
     (``index_select(out=)``: 178 us against 445 us for fresh indexing of 21 x 256 rows).
 
     Row tensors (N, k) are shared by all policies; `rewards` and every extra are (P, N) and are
-    gathered at flat indices i * N + row.
+    gathered at flat indices i * N + row. Only the fields given are gathered: `rows` holds the
+    ROW_FIELDS the algorithm reads (observations and actions at least) and `rewards` is None
+    when it reads none (AWR and BC: skipping the other three gathers is 1.08x per paper AWR step
+    of 9 HalfCheetah policies, benchmarks/README.md (f)). Each row's draw is the same either way.
     """
 
-    def __init__(self, rows: Mapping[str, torch.Tensor], rewards: torch.Tensor, seeds: Sequence[int],
+    def __init__(self, rows: Mapping[str, torch.Tensor], rewards: torch.Tensor | None, seeds: Sequence[int],
                  batch_size: int, device: torch.device) -> None:
         self.rows, self.rewards, self.device = dict(rows), rewards, device
-        self.n, self.batch_size, self.p = rewards.shape[1], batch_size, len(seeds)
+        self.n = rewards.shape[1] if rewards is not None else len(self.rows["observations"])
+        self.batch_size, self.p = batch_size, len(seeds)
         self.generators = [torch.Generator().manual_seed(minibatch_seed(s)) for s in seeds]
         self.offsets = (torch.arange(self.p, device=device) * self.n).view(-1, 1)
         size = self.p * batch_size
@@ -214,11 +223,13 @@ class BatchDrawer:
         flat_policy = (idx + self.offsets).view(-1)
         out = {k: torch.index_select(v, 0, flat_rows, out=self.buffers[k]) for k, v in self.rows.items()}
         shape = (self.p, self.batch_size)
+        per_step = {k: v.view(*shape, -1) for k, v in out.items() if k != "terminals"}
         return StackedBatch(
-            observations=out["observations"].view(*shape, -1), actions=out["actions"].view(*shape, -1),
-            next_observations=out["next_observations"].view(*shape, -1),
-            terminals=out["terminals"].view(shape),
-            rewards=self.rewards.view(-1).index_select(0, flat_policy).view(shape),
+            observations=per_step["observations"], actions=per_step["actions"],
+            next_observations=per_step.get("next_observations"),
+            terminals=out["terminals"].view(shape) if "terminals" in out else None,
+            rewards=(self.rewards.view(-1).index_select(0, flat_policy).view(shape)
+                     if self.rewards is not None else None),
             extras={k: v.view(-1).index_select(0, flat_policy).view(shape) for k, v in self.extras.items()},
         )
 
@@ -273,6 +284,9 @@ def stacked_values(
 
 class _Stack:
     """What every stacked algorithm shares: the singles, the links, the shared normaliser."""
+
+    reads: frozenset[str] = frozenset({"observations", "actions"})
+    """The StackedBatch fields `update` reads (ROW_FIELDS and "rewards"); the drawer gathers only these."""
 
     def __init__(self, singles: Sequence[Any], device: torch.device) -> None:
         self.singles, self.device, self.links = list(singles), device, Links()
@@ -420,6 +434,8 @@ class StackedBC(_Stack):
 class StackedIQL(_Stack):
     """IQL over P policies: P values, 2P critics (policy i's are members 2i, 2i + 1), P actors."""
 
+    reads = frozenset({*ROW_FIELDS, "rewards"})
+
     def __init__(self, singles: Sequence[Any], device: torch.device) -> None:
         super().__init__(singles, device)
         self.value = stack_mlps([s.value for s in singles], self.links)
@@ -538,8 +554,10 @@ def train_stacked(
         tensors = DatasetTensors.from_dataset(data, rewards[0])
         rewards_t = torch.from_numpy(rewards)
         rows = {"observations": tensors.observations, "actions": tensors.actions,
-                "next_observations": tensors.next_observations, "terminals": tensors.terminals.float()}
-        drawer = BatchDrawer({k: v.to(target) for k, v in rows.items()}, rewards_t.to(target),
+                "next_observations": tensors.next_observations, "terminals": tensors.terminals}
+        drawer = BatchDrawer({k: (v.float() if k == "terminals" else v).to(target)
+                              for k, v in rows.items() if k in stack.reads},
+                             rewards_t.to(target) if "rewards" in stack.reads else None,
                              seeds, batch_size, target)
         histories = _loop(stack, drawer, tensors, rewards_t, refresh_schedule(singles[0]),
                           n_updates, log_every, progress)

@@ -94,7 +94,10 @@ def procs():
 def test_sweep_on_three_node_cluster_survives_a_lost_node(tmp_path, procs):
     # Ray's unix socket paths must stay under 108 bytes: short temp dirs under /tmp
     short = Path(tempfile.mkdtemp(prefix="opalc", dir="/tmp"))
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONUNBUFFERED": "1",
+           # Ray's default 5 s for a node to reach its GCS: on a loaded 2-core machine (session 8,
+           # a benchmark beside the suite) the head's own GCS was not up in time and Ray aborted
+           "RAY_gcs_rpc_server_connect_timeout_s": "60"}
     env.pop("RAY_ADDRESS", None)
     store_uri = (tmp_path / "store").as_uri()
     try:

@@ -70,8 +70,14 @@ def test_one_policy_is_the_single_run(mixed_problem):
         torch.testing.assert_close(result.state[key].to(value.dtype), value, rtol=1e-4, atol=1e-6)
 
 
-def test_transitions_are_not_copied_per_policy(mixed_problem, monkeypatch):
-    """The batch drawer gathers from one shared copy of the rows for all policies."""
+@pytest.mark.parametrize("algorithm, fields, with_rewards", [
+    ("bc", ("observations", "actions"), False),
+    ("awr", ("observations", "actions"), False),
+    ("iql", ("observations", "actions", "next_observations", "terminals"), True),
+])
+def test_transitions_are_not_copied_per_policy(mixed_problem, monkeypatch, algorithm, fields, with_rewards):
+    """The batch drawer gathers from one shared copy of the rows for all policies, and only the
+    fields the algorithm reads (AWR and BC never read next observations, terminals or rewards)."""
     import opal_pipeline.rl.stacked as stacked
 
     dataset, rewards, _ = mixed_problem
@@ -79,14 +85,34 @@ def test_transitions_are_not_copied_per_policy(mixed_problem, monkeypatch):
     original = stacked.BatchDrawer.__init__
 
     def spy(self, rows, rewards_t, seeds, batch_size, device):
-        seen.append({k: v.shape for k, v in rows.items()})
+        seen.append(({k: v.shape for k, v in rows.items()}, None if rewards_t is None else rewards_t.shape))
         original(self, rows, rewards_t, seeds, batch_size, device)
 
     monkeypatch.setattr(stacked.BatchDrawer, "__init__", spy)
-    train_stacked("bc", {"actor_hidden": SMALL}, dataset, policy_rewards(rewards), SEEDS,
-                  n_updates=2, batch_size=8, log_every=1)
-    assert seen == [{"observations": (len(dataset), 2), "actions": (len(dataset), 2),
-                     "next_observations": (len(dataset), 2), "terminals": (len(dataset),)}]
+    params = {"actor_hidden": SMALL, "critic_hidden": SMALL} if algorithm == "awr" else {"actor_hidden": SMALL}
+    train_stacked(algorithm, params, dataset, policy_rewards(rewards), SEEDS, n_updates=2, batch_size=8, log_every=1)
+    shapes = {"observations": (len(dataset), 2), "actions": (len(dataset), 2),
+              "next_observations": (len(dataset), 2), "terminals": (len(dataset),)}
+    assert seen == [({k: shapes[k] for k in fields}, (len(SEEDS), len(dataset)) if with_rewards else None)]
+
+
+def test_a_batch_leaves_unread_fields_out(mixed_problem):
+    """Fields a drawer was not given are None in its batches (reading one fails loudly), and the
+    fields it gathers are the same rows as a drawer given every field draws."""
+    from opal_pipeline.rl.base import DatasetTensors
+    from opal_pipeline.rl.stacked import BatchDrawer
+
+    dataset, rewards, _ = mixed_problem
+    data = DatasetTensors.from_dataset(dataset, rewards)
+    rows = {"observations": data.observations, "actions": data.actions,
+            "next_observations": data.next_observations, "terminals": data.terminals.float()}
+    r = torch.from_numpy(policy_rewards(rewards))
+    every = BatchDrawer(rows, r, SEEDS, 8, torch.device("cpu"))
+    read = BatchDrawer({k: rows[k] for k in ("observations", "actions")}, None, SEEDS, 8, torch.device("cpu"))
+    for _ in range(3):
+        a, b = every.draw(), read.draw()
+        assert b.next_observations is None and b.terminals is None and b.rewards is None
+        assert torch.equal(a.observations, b.observations) and torch.equal(a.actions, b.actions)
 
 
 def test_bad_input_is_named(mixed_problem):
