@@ -252,3 +252,18 @@ def test_cpu_model_tells_two_xeons_of_one_name_apart():
     assert "(family 25 model 1, AVX2)" in cpu_model("model name : AMD EPYC\ncpu family : 25\nmodel : 1\n"
                                                      "flags : avx avx2\n")
     assert "(" not in cpu_model("")  # no /proc/cpuinfo: the platform name alone
+
+
+def test_the_committed_results_page_is_what_the_committed_rows_make(tmp_path):
+    """docs/results is generated, never typed: rebuilding it from the committed per-part rows and
+    plan gives the committed index and tables byte for byte (a malformed plan.csv fails here too)."""
+    import shutil
+
+    root = Path(__file__).resolve().parents[2] / "docs" / "results"
+    shutil.copy(root / "plan.csv", tmp_path / "plan.csv")
+    shutil.copytree(root / "analysis", tmp_path / "analysis")  # the index links the analyses it finds
+    build_results(root / "data", tmp_path)
+    assert (tmp_path / "index.md").read_text() == (root / "index.md").read_text(), (
+        "docs/results/index.md is stale: run `opal-pipe results build`")
+    for made in sorted((tmp_path / "tables").glob("*.md")):
+        assert made.read_text() == (root / "tables" / made.name).read_text(), f"{made.name} is stale"
