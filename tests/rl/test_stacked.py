@@ -59,6 +59,24 @@ def test_stacked_policies_match_single_runs(case, mixed_problem):
         np.testing.assert_allclose(loaded.act(held_out), single.act(held_out), rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_a_stacked_group_on_cuda_matches_the_cpu_group(case, mixed_problem):
+    """rl.device auto puts a stacked group on the GPU: same minibatches (drawn on the CPU
+    generators), same policies up to float32 rounding of other GEMM kernels; states come back on
+    the CPU."""
+    algorithm, params = CASES[case]
+    dataset, rewards, _ = mixed_problem
+    runs = {device: train_stacked(algorithm, params, dataset, policy_rewards(rewards), SEEDS,
+                                  n_updates=N_UPDATES, batch_size=32, log_every=35, device=device)
+            for device in ("cpu", "cuda")}
+    for on_cpu, on_gpu in zip(runs["cpu"], runs["cuda"]):
+        for key, value in on_cpu.state.items():
+            assert on_gpu.state[key].device.type == "cpu", key
+            if value.is_floating_point():
+                torch.testing.assert_close(on_gpu.state[key], value, rtol=1e-3, atol=1e-4, msg=f"{case} {key}")
+
+
 def test_one_policy_is_the_single_run(mixed_problem):
     dataset, rewards, _ = mixed_problem
     params = {"actor_hidden": SMALL, "critic_hidden": SMALL}
