@@ -7,16 +7,20 @@
 # its Table 3 row.
 #
 # A HalfCheetah policy costs 2.5x a hopper one (1000 iterations against 400), so the 24 policies
-# run as parts of at most 9, one serial sweep per core, each part's policies one stacked group:
+# run as three parts, one serial sweep per core, each part's policies one stacked group
+# (rl.group_size unset):
 #   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[random,ensemble-disagreement]' --set 'baselines=[gt]' --set rl.group_size=9
+#     --set 'methods=[random,ensemble-disagreement]' --set 'baselines=[gt]'
 #   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[ensemble-infogain,dropout-disagreement,dropout-infogain]' --set 'baselines=[]' \
-#     --set rl.group_size=9
+#     --set 'methods=[ensemble-infogain,dropout-disagreement,dropout-infogain]'
 #   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[]' --set 'baselines=[avg,zero]' --set rl.group_size=6
-# (`rl.group_size` counts every policy of the part, GT included.) docs/results/README.md says which
-# parts are done.
+#     --set 'methods=[]' --set 'baselines=[avg,zero]'
+# A part with methods always holds the GT policies (its normalisers): the first two parts share
+# them on one store, whichever reaches its policy phase first trains them and the other waits
+# for them (orchestration/groups.py). About 1.8, 1.8 and 1.2 h of one core on the Intel Xeon
+# model 167, after the reward models; more than a session on model 85 (docs/results/plan.csv).
+# `--until reward` runs the reward models alone: Table 3. docs/results/index.md says which parts
+# are done.
 name: table2-halfcheetah
 description: Table 2 (and Tables 1 and 3) of the OPAL paper, halfcheetah-random, authors' protocol and scale, 3 seeds
 protocol: paper
