@@ -25,7 +25,8 @@ from opal_pipeline.data.schema import TransitionDataset
 from opal_pipeline.rl.awr import PAPER_PARAMS
 from opal_pipeline.rl.base import Batch, DatasetTensors
 from opal_pipeline.rl.registry import make_algorithm
-from opal_pipeline.rl.stacked import STACKS, BatchDrawer
+from opal_pipeline.rl.stacked import STACKS
+from opal_pipeline.rl.stacked_batches import BatchDrawer
 from opal_pipeline.rl.trainer import minibatch_seed
 
 PROTOCOLS = {"paper": PAPER_PARAMS, "opal": {}}

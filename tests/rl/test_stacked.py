@@ -96,17 +96,17 @@ def test_one_policy_is_the_single_run(mixed_problem):
 def test_transitions_are_not_copied_per_policy(mixed_problem, monkeypatch, algorithm, fields, with_rewards):
     """The batch drawer gathers from one shared copy of the rows for all policies, and only the
     fields the algorithm reads (AWR and BC never read next observations, terminals or rewards)."""
-    import opal_pipeline.rl.stacked as stacked
+    from opal_pipeline.rl.stacked_batches import BatchDrawer
 
     dataset, rewards, _ = mixed_problem
     seen = []
-    original = stacked.BatchDrawer.__init__
+    original = BatchDrawer.__init__
 
     def spy(self, rows, rewards_t, seeds, batch_size, device):
         seen.append(({k: v.shape for k, v in rows.items()}, None if rewards_t is None else rewards_t.shape))
         original(self, rows, rewards_t, seeds, batch_size, device)
 
-    monkeypatch.setattr(stacked.BatchDrawer, "__init__", spy)
+    monkeypatch.setattr(BatchDrawer, "__init__", spy)
     params = {"actor_hidden": SMALL, "critic_hidden": SMALL} if algorithm == "awr" else {"actor_hidden": SMALL}
     train_stacked(algorithm, params, dataset, policy_rewards(rewards), SEEDS, n_updates=2, batch_size=8, log_every=1)
     shapes = {"observations": (len(dataset), 2), "actions": (len(dataset), 2),
@@ -118,7 +118,7 @@ def test_a_batch_leaves_unread_fields_out(mixed_problem):
     """Fields a drawer was not given are None in its batches (reading one fails loudly), and the
     fields it gathers are the same rows as a drawer given every field draws."""
     from opal_pipeline.rl.base import DatasetTensors
-    from opal_pipeline.rl.stacked import BatchDrawer
+    from opal_pipeline.rl.stacked_batches import BatchDrawer
 
     dataset, rewards, _ = mixed_problem
     data = DatasetTensors.from_dataset(dataset, rewards)
