@@ -31,6 +31,8 @@ TOP_LEVEL_DOCS = {
              "module:function | none, episode_steps, env_kwargs} whose data is dataset.path",
     "methods": "query methods: random, ensemble-disagreement, ensemble-infogain, dropout-disagreement, dropout-infogain",
     "baselines": "reward variants without preferences: gt, zero, avg",
+    "gt_normalizer": "with methods, also train the gt policies their normalized scores need (default true; "
+                     "false: another part supplies them, e.g. one committed under docs/results/data)",
     "algorithms": "offline RL algorithms, e.g. [awr]",
     "seeds": "experiment seeds",
     "labeler": "who answers queries: oracle or human",
@@ -329,7 +331,9 @@ def _baselines(data: dict[str, Any], methods: tuple[str, ...], truthless: list[s
     if truthless and needing:
         raise ConfigError(f"{where.child('baselines').describe()}: {needing} need a ground-truth reward, which "
                           f"task(s) {truthless} do not have (no gt_rewards column, no dataset.supervisor)")
-    if methods and "gt" not in baselines and not truthless:
+    gt_normalizer = coerce(data.get("gt_normalizer", True), bool, where.child("gt_normalizer"),
+                           TOP_LEVEL_DOCS["gt_normalizer"])
+    if methods and gt_normalizer and "gt" not in baselines and not truthless:
         baselines = ("gt", *baselines)  # normalized scores need the ground-truth policy
     return baselines
 

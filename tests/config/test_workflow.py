@@ -41,6 +41,17 @@ def test_methods_imply_gt_baseline(tmp_path):
     assert sweep.baselines == ("gt",)
 
 
+def test_gt_normalizer_false_leaves_the_gt_policies_to_another_part(tmp_path):
+    """A part whose normalisers come from elsewhere (committed results) trains its methods alone."""
+    text = "tasks: [maze2d-umaze]\nmethods: [random]\nbaselines: [zero]\ngt_normalizer: false\nseeds: [0, 1]\n"
+    sweep = load_sweep(write(tmp_path, text))
+    assert sweep.baselines == ("zero",)
+    assert sorted({cell.method for cell in sweep.experiments()}) == ["random", "zero"]
+    assert load_sweep(write(tmp_path, text), ["baselines=[gt]"]).baselines == ("gt",)  # asked for: kept
+    with pytest.raises(ConfigError, match="wf.yaml:4: 'gt_normalizer': got 'no'; expected true or false"):
+        load_sweep(write(tmp_path, text.replace("false", "'no'")))
+
+
 @pytest.mark.parametrize("text, expected", [
     ("tasks: [maze2d-umaze\nseeds: [0]\n", "wf.yaml:2: YAML syntax error"),
     ("tasks: [maze2d-umaze]\nseedz: [0]\n", "wf.yaml:2: 'seedz': unknown key; did you mean 'seeds'?"),
