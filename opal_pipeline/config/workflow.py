@@ -89,12 +89,12 @@ class SweepConfig:
     oracle: OracleConfig = OracleConfig()
     labels: LabelsConfig = LabelsConfig()
     inline_tasks: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)  # name -> entry
+    protocol: str = DEFAULT_PROTOCOL
+    protocol_overrides: tuple[str, ...] = ()  # preset keys the workflow set otherwise (MLflow tag)
 
     def task_ref(self, task: str) -> str | dict[str, Any]:
         """What stages are given to find `task`: its name, or its resolved inline entry."""
         return self.inline_tasks.get(task, task)
-    protocol: str = DEFAULT_PROTOCOL
-    protocol_overrides: tuple[str, ...] = ()  # preset keys the workflow set otherwise (MLflow tag)
 
     def experiments(self) -> list[Experiment]:
         """One Experiment per (task, method or baseline, algorithm, seed), plus one per extra

@@ -225,15 +225,20 @@ def read_part(path: Path | str) -> list[ResultRow]:
 
 def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow]]:
     """(kept, dropped): one row per (variant, task, method, algorithm, seed, round), the first
-    in part order. Two parts of one table may both train a cell (the sweep adds the `gt`
-    baseline to every part that normalizes by it); counting it twice would narrow its interval."""
-    seen: set[tuple[str, ...]] = set()
-    kept, dropped = [], []
+    in part order that has a policy's return (a reward-only row of an `--until reward` part
+    gives way to a later part's trained cell; failing that, the first). Two parts of one table
+    may both train a cell (the sweep adds the `gt` baseline to every part that normalizes by
+    it); counting it twice would narrow its interval."""
+    def cell(r: ResultRow) -> tuple[str, ...]:
+        return (r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round)
+
+    chosen: dict[tuple[str, ...], ResultRow] = {}
     for r in rows:
-        cell = (r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round)
-        (dropped if cell in seen else kept).append(r)
-        seen.add(cell)
-    return kept, dropped
+        held = chosen.get(cell(r))
+        if held is None or (not math.isfinite(held.raw_return) and math.isfinite(r.raw_return)):
+            chosen[cell(r)] = r
+    kept = [r for r in rows if chosen[cell(r)] is r]
+    return kept, [r for r in rows if chosen[cell(r)] is not r]
 
 
 def read_all(folder: Path | str) -> list[ResultRow]:

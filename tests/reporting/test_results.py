@@ -176,6 +176,21 @@ def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
     assert "3 rows repeat a cell and seed" in index and "101.0 [100.0, 102.0]" in index  # part a's GT only
 
 
+def test_a_trained_cell_beats_the_reward_only_row_of_an_earlier_part():
+    """A reward-only part (Table 3: no policy, raw return NaN) that sorts first must not hide the
+    policy a later part trained for the same cell and seed."""
+    from dataclasses import replace
+
+    from opal_pipeline.reporting.results_data import unique_cells
+
+    reward_only = [replace(row("random", s, float("nan"), acc5=0.9), part="a") for s in range(2)]
+    trained = [replace(row("random", s, 60.0 + s, acc5=0.8), part="b") for s in range(2)]
+    again = [replace(row("random", 0, 10.0), part="c")]  # a second trained copy: the first one stays
+    kept, dropped = unique_cells(reward_only + trained + again)
+    assert [(r.part, r.raw_return) for r in kept] == [("b", 60.0), ("b", 61.0)]
+    assert sorted(r.part for r in dropped) == ["a", "a", "c"]
+
+
 def test_the_index_links_every_written_analysis_by_its_heading(tmp_path):
     write_part([row("gt", 0, 100.0), row("random", 0, 50.0)], tmp_path / "data", "demo")
     (tmp_path / "out" / "analysis").mkdir(parents=True)
