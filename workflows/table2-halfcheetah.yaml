@@ -7,18 +7,19 @@
 # its Table 3 row.
 #
 # A HalfCheetah policy costs 2.5x a hopper one (1000 iterations against 400), so the 24 policies
-# run as three parts, one serial sweep per core, each part's policies one stacked group
-# (rl.group_size unset):
-#   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[random,ensemble-disagreement]' --set 'baselines=[gt]'
-#   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[ensemble-infogain,dropout-disagreement,dropout-infogain]'
-#   opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#     --set 'methods=[]' --set 'baselines=[avg,zero]'
-# A part with methods always holds the GT policies (its normalisers): the first two parts share
-# them on one store, whichever reaches its policy phase first trains them and the other waits
-# for them (orchestration/groups.py). About 1.8, 1.8 and 1.2 h of one core on the Intel Xeon
-# model 167, after the reward models; more than a session on model 85 (docs/results/plan.csv).
+# run as parts of one serial sweep each, every part's policies one stacked group (rl.group_size
+# unset), each part under 2 hours. What a part may hold depends on the CPU (docs/results/plan.csv):
+#   GT (the normalisers) and T-REX, one 1-thread part per core side by side (session 9):
+#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[]' --set 'baselines=[gt]'
+#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[random]' --set 'baselines=[gt]'
+#   each further query method, its normalisers already committed (gt_normalizer: false keeps
+#   the sweep from retraining the 3 GT policies beside the method's 3):
+#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
+#       --set 'methods=[ensemble-disagreement]' --set 'baselines=[]' --set gt_normalizer=false
+#   Table 1's Avg and Zero:
+#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[]' --set 'baselines=[avg,zero]'
+# Two parts on one store share what they both need: the first to reach a stage computes it and
+# the other waits for it (the T-REX part trains its own policies first, then takes the GT ones).
 # `--until reward` runs the reward models alone: Table 3. docs/results/index.md says which parts
 # are done.
 name: table2-halfcheetah
