@@ -9,17 +9,17 @@
 # A HalfCheetah policy costs 2.5x a hopper one (1000 iterations against 400), so the 24 policies
 # run as parts of one serial sweep each, every part's policies one stacked group (rl.group_size
 # unset), each part under 2 hours. What a part may hold depends on the CPU (docs/results/plan.csv):
-#   GT (the normalisers) and T-REX, one 1-thread part per core side by side (session 9):
+#   GT, the normalisers (3 policies, no reward models; run in session 9):
 #     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[]' --set 'baselines=[gt]'
-#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[random]' --set 'baselines=[gt]'
-#   each further query method, its normalisers already committed (gt_normalizer: false keeps
-#   the sweep from retraining the 3 GT policies beside the method's 3):
+#   then each query method, random (T-REX) first, with the GT cells committed (gt_normalizer:
+#   false keeps the sweep from retraining the 3 GT policies beside the method's 3):
 #     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial \
-#       --set 'methods=[ensemble-disagreement]' --set 'baselines=[]' --set gt_normalizer=false
+#       --set 'methods=[random]' --set 'baselines=[]' --set gt_normalizer=false
 #   Table 1's Avg and Zero:
 #     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[]' --set 'baselines=[avg,zero]'
-# Two parts on one store share what they both need: the first to reach a stage computes it and
-# the other waits for it (the T-REX part trains its own policies first, then takes the GT ones).
+# A method's part is about 2 h of a core on the AMD EPYC of session 9 (docs/results/plan.csv). Two
+# parts on one store share what they both need: the first to reach a stage computes it and the
+# other waits for it.
 # `--until reward` runs the reward models alone: Table 3. docs/results/index.md says which parts
 # are done.
 name: table2-halfcheetah

@@ -166,7 +166,8 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
                                    paper.get(("table1", algorithm, task, "random")), 1).replace(" (1 seed)", ""))
             degradation = _degradation(means["gt"], means["avg"], means["zero"], random_return)
             paper_deg = paper.get(("table1", algorithm, task, "degradation"))
-            row.append(f"{degradation:.1f}" + ("" if paper_deg is None else f" · paper {paper_deg:.1f}"))
+            ours = f"{degradation:.1f}" if math.isfinite(degradation) else "missing"
+            row.append(ours + ("" if paper_deg is None else f" · paper {paper_deg:.1f}"))
             row.append(_verdict(degradation, paper_deg, threshold))
             table.rows.append(row)
         tables.append(table)
@@ -174,9 +175,10 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
 
 
 def _degradation(gt: float, avg: float, zero: float, random_return: float) -> float:
-    others = [v for v in (avg, zero, random_return) if math.isfinite(v)]
-    if not math.isfinite(gt) or not others or abs(gt) < 1e-12:
+    """NaN until GT, Avg and Zero all have cells: with one missing, the max is not the paper's."""
+    if not all(math.isfinite(v) for v in (gt, avg, zero)) or abs(gt) < 1e-12:
         return float("nan")
+    others = [v for v in (avg, zero, random_return) if math.isfinite(v)]
     return max(gt - max(others), 0.0) / abs(gt) * 100.0
 
 

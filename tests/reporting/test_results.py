@@ -73,6 +73,13 @@ def test_table1_degradation_matches_the_papers_formula():
     assert table.rows[0][7] == "suited (as the paper)"
 
 
+def test_table1_degradation_waits_for_avg_and_zero():
+    """A row with GT alone (its Avg and Zero parts not run) has no degradation yet, not one
+    computed against the random policy only."""
+    [table] = table1([row("gt", s, 50.0 + s) for s in range(2)] + [row("avg", 0, 45.0)])
+    assert table.rows[0][6] == "missing · paper 45.9" and table.rows[0][7] == "missing"
+
+
 def test_table3_counts_each_reward_model_once():
     rows = [row("random", s, 1.0, acc5=a, reward_key=f"r{s}") for s, a in enumerate((0.8, 0.9))]
     rows.append(dataclasses.replace(rows[0], algorithm="cql", policy_key="other"))  # same reward model
