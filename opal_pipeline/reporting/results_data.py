@@ -229,16 +229,16 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
     gives way to a later part's trained cell; failing that, the first). Two parts of one table
     may both train a cell (the sweep adds the `gt` baseline to every part that normalizes by
     it); counting it twice would narrow its interval."""
-    def cell(r: ResultRow) -> tuple[str, ...]:
-        return (r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round)
-
+    cells = [(r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round) for r in rows]
     chosen: dict[tuple[str, ...], ResultRow] = {}
-    for r in rows:
-        held = chosen.get(cell(r))
+    for cell, r in zip(cells, rows):
+        held = chosen.get(cell)
         if held is None or (not math.isfinite(held.raw_return) and math.isfinite(r.raw_return)):
-            chosen[cell(r)] = r
-    kept = [r for r in rows if chosen[cell(r)] is r]
-    return kept, [r for r in rows if chosen[cell(r)] is not r]
+            chosen[cell] = r
+    kept, dropped = [], []
+    for cell, r in zip(cells, rows):
+        (kept if chosen[cell] is r else dropped).append(r)
+    return kept, dropped
 
 
 def read_all(folder: Path | str) -> list[ResultRow]:
