@@ -59,10 +59,14 @@ def is_uri(root: str | os.PathLike) -> bool:
     return isinstance(root, str) and bool(_URI.match(root))
 
 
+def cache_root() -> Path:
+    """opal-pipe's cache folder on this machine: $OPAL_CACHE_DIR, else ~/.cache/opal-pipe."""
+    return Path(os.environ.get("OPAL_CACHE_DIR") or Path.home() / ".cache" / "opal-pipe")
+
+
 def default_cache_dir(uri: str) -> Path:
-    """$OPAL_CACHE_DIR, else ~/.cache/opal-pipe, one folder per store URI."""
-    base = Path(os.environ.get("OPAL_CACHE_DIR") or Path.home() / ".cache" / "opal-pipe")
-    return base / hashlib.sha256(uri.encode()).hexdigest()[:16]
+    """cache_root(), one folder per store URI."""
+    return cache_root() / hashlib.sha256(uri.encode()).hexdigest()[:16]
 
 
 class RemoteFiles:

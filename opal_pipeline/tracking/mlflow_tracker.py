@@ -1,4 +1,5 @@
 """MLflow adapter of the Tracker protocol: the only module that imports mlflow.
+A new SQLite database is a copy of a migrated template (tracking/sqlite_template.py).
 
 One parent run per sweep (found again by its `opal.sweep_key` tag when the sweep is
 resumed) and one child run per cell (tag `opal.cell_key`). A resumed sweep reuses its
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from opal_pipeline.tracking.base import Points, Series, flatten
+from opal_pipeline.tracking.sqlite_template import seed_from_template
 from opal_pipeline.store.provenance import git_commit, package_version, user
 
 BATCH = 1000  # MLflow's limit of metrics per log_batch call
@@ -39,6 +41,13 @@ def default_tracking_uri(store_root: Path) -> str:
     return f"sqlite:///{(Path(store_root) / 'mlflow.db').resolve()}"
 
 
+def _initialise_database(tracking_uri: str) -> None:
+    """Let MLflow build its schema in the (new) database at `tracking_uri`."""
+    from mlflow.tracking import MlflowClient
+
+    MlflowClient(tracking_uri=tracking_uri).search_experiments(max_results=1)
+
+
 class MlflowTracker:
     def __init__(self, tracking_uri: str, experiment: str, artifact_root: Path | None = None):
         import mlflow
@@ -46,6 +55,7 @@ class MlflowTracker:
         from mlflow.tracking import MlflowClient
 
         self._Metric, self._Param, self._RunTag = Metric, Param, RunTag
+        seed_from_template(tracking_uri, mlflow.__version__, _initialise_database)
         self.client = MlflowClient(tracking_uri=tracking_uri)
         self.tracking_uri = tracking_uri
         found = self.client.get_experiment_by_name(experiment)
