@@ -260,9 +260,10 @@ def ui(
     port: int = typer.Option(5000, help="port"),
 ) -> None:
     """Start the MLflow UI on the sweep's tracking store: one worker, light and quick to start."""
-    from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri
+    from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri, seed_sqlite_database
 
     uri = tracking_uri or default_tracking_uri(store)
+    seed_sqlite_database(uri)  # a store with no database yet: a copy, not the server's migrations
     typer.echo(f"MLflow UI on http://{host}:{port} for {uri} (Ctrl-C stops it)")
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri, "--host", host,

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from opal_pipeline.tracking.base import Points, Series, flatten
-from opal_pipeline.tracking.sqlite_template import seed_from_template
+from opal_pipeline.tracking.sqlite_template import seed_from_template, sqlite_file
 from opal_pipeline.store.provenance import git_commit, package_version, user
 
 BATCH = 1000  # MLflow's limit of metrics per log_batch call
@@ -48,6 +48,17 @@ def _initialise_database(tracking_uri: str) -> None:
     MlflowClient(tracking_uri=tracking_uri).search_experiments(max_results=1)
 
 
+def seed_sqlite_database(tracking_uri: str) -> bool:
+    """A new SQLite database at a `sqlite:///` URI whose file is missing, copied from the migrated
+    template (tracking/sqlite_template.py); mlflow is imported only then. Returns whether it was."""
+    target = sqlite_file(tracking_uri)
+    if target is None or target.exists():
+        return False
+    import mlflow
+
+    return seed_from_template(tracking_uri, mlflow.__version__, _initialise_database)
+
+
 class MlflowTracker:
     def __init__(self, tracking_uri: str, experiment: str, artifact_root: Path | None = None):
         import mlflow
@@ -55,7 +66,7 @@ class MlflowTracker:
         from mlflow.tracking import MlflowClient
 
         self._Metric, self._Param, self._RunTag = Metric, Param, RunTag
-        seed_from_template(tracking_uri, mlflow.__version__, _initialise_database)
+        seed_sqlite_database(tracking_uri)
         self.client = MlflowClient(tracking_uri=tracking_uri)
         self.tracking_uri = tracking_uri
         found = self.client.get_experiment_by_name(experiment)

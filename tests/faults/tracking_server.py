@@ -34,6 +34,9 @@ class TrackingServer:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self, timeout_s: float = 120.0) -> "TrackingServer":
+        from opal_pipeline.tracking.mlflow_tracker import seed_sqlite_database
+
+        seed_sqlite_database(f"sqlite:///{self.folder / 'mlflow.db'}")  # as `opal-pipe ui` does
         command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri",
                    f"sqlite:///{self.folder / 'mlflow.db'}", "--host", "127.0.0.1", "--port", str(self.port),
                    "--workers", "1", "--default-artifact-root", (self.folder / "artifacts").as_uri()]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
-from opal_pipeline.tracking.mlflow_tracker import MlflowTracker, _initialise_database
+from opal_pipeline.tracking.mlflow_tracker import MlflowTracker, seed_sqlite_database
 from opal_pipeline.store.filesystems import cache_root
 from opal_pipeline.tracking.sqlite_template import seed_from_template, sqlite_file
 
@@ -72,8 +72,10 @@ def test_mlflow_opens_the_copy_with_its_own_default_experiment_and_logs(tmp_path
 
     from mlflow.tracking import MlflowClient
 
-    seed_from_template(f"sqlite:///{tmp_path / 'warm.db'}", mlflow.__version__, _initialise_database)
+    assert seed_sqlite_database(f"sqlite:///{tmp_path / 'first.db'}")
     assert (cache_root() / f"mlflow-{mlflow.__version__}-empty.db").exists()
+    assert not seed_sqlite_database(f"sqlite:///{tmp_path / 'first.db'}"), "the file is there now"
+    assert not seed_sqlite_database("http://127.0.0.1:5000")
     here = tmp_path / "here"
     here.mkdir()
     monkeypatch.chdir(here)
