@@ -32,7 +32,6 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from scipy.signal import lfilter
 
 
 def td_lambda_returns(
@@ -68,6 +67,9 @@ def td_lambda_returns(
     v = values.astype(np.float64)
     deltas = rewards.astype(np.float64) + gamma * np.where(terminals, 0.0, next_values) - v
     a = gamma * lam
+    # imported here, not at the top: scipy.signal takes 1-2 s to import, and every process that
+    # reads a workflow imports this module (config/protocols -> rl/awr), most never call this
+    from scipy.signal import lfilter
     # Unreset backward discounted sum Y_t = delta_t + a * Y_{t+1}, with Y_N = 0.
     y = np.empty(n + 1, dtype=np.float64)
     y[:n] = lfilter([1.0], [1.0, -a], deltas[::-1])[::-1]
