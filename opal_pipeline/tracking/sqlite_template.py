@@ -1,10 +1,12 @@
 """A new SQLite tracking database copied from a migrated template instead of built by MLflow.
 
 MLflow builds an empty SQLite file by running every one of its schema migrations (alembic), each
-committed to disk: 2 s of CPU and 9 s of wall time on an AMD EPYC model 49 VM; every new store
-paid it on its first sweep, and the test suite on each of its stores. A copy of an already migrated, empty database takes a tenth of a
-second. The template is made once per MLflow version, by MLflow itself, in opal-pipe's cache
-folder (store/filesystems.cache_root: `$OPAL_CACHE_DIR`, else `~/.cache/opal-pipe`). It holds no
+committed on its own; every new store paid that on its first sweep, and the test suite on each
+of its stores. On an idle AMD EPYC model 49 it is about 1 s: the tiny sweep on a new store took
+13.3 s without the template and 12.4 s with it (median of 4 paired runs, farm-bench); with the
+disk and cores busy it took 9 s of wall time against 0.13 s for the copy. The template is made
+once per MLflow version, by MLflow itself, in opal-pipe's cache folder
+(store/filesystems.cache_root: `$OPAL_CACHE_DIR`, else `~/.cache/opal-pipe`). It holds no
 Default experiment: MLflow creates that when it first opens the copy, with this process's
 artifact root and clock, exactly as on a file it had built itself.
 
