@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from opal_pipeline.store.locks import file_lock
+from opal_pipeline.tracking.sqlite_template import sqlite_file
 
 JOURNAL_DIR = "tracking-journal"
 TRANSIENT = ("connection refused", "max retries exceeded", "failed to establish", "connection aborted",
@@ -60,9 +61,8 @@ def is_unreachable(err: BaseException) -> bool:
 
 def sqlite_lock_path(tracking_uri: str) -> Path | None:
     """The lock file beside a sqlite:/// database, or None for a server URI."""
-    if not tracking_uri.startswith("sqlite:///"):
-        return None
-    return Path(tracking_uri[len("sqlite:///"):] + ".lock")
+    database = sqlite_file(tracking_uri)
+    return None if database is None else Path(f"{database}.lock")
 
 
 def quick_failing_http() -> None:
