@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -16,13 +15,9 @@ TINY = ROOT / "workflows" / "tiny.yaml"
 def _own_cache_folder(tmp_path_factory):
     """opal-pipe's cache (the migrated MLflow template, tracking/sqlite_template.py) in a folder of
     this test session, not the user's: built once per session, inherited by driver subprocesses."""
-    saved = os.environ.get("OPAL_CACHE_DIR")
-    os.environ["OPAL_CACHE_DIR"] = str(tmp_path_factory.mktemp("opal-cache"))
-    yield
-    if saved is None:
-        os.environ.pop("OPAL_CACHE_DIR", None)
-    else:
-        os.environ["OPAL_CACHE_DIR"] = saved
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("OPAL_CACHE_DIR", str(tmp_path_factory.mktemp("opal-cache")))
+        yield
 
 
 @pytest.fixture(autouse=True)

@@ -10,8 +10,8 @@ once per MLflow version, by MLflow itself, in opal-pipe's cache folder
 Default experiment: MLflow creates that when it first opens the copy, with this process's
 artifact root and clock, exactly as on a file it had built itself.
 
-Whatever goes wrong here (no cache folder, a read-only disk) leaves the file absent, and MLflow
-builds it the slow way; nothing is half-written: copies land under a temporary name and are
+An unusable cache folder or disk (an OSError or a SQLite error here) leaves the file absent,
+and MLflow builds it the slow way; nothing is half-written: copies land under a temporary name and are
 linked into place only if no file is there yet (two drivers on one new store both stay correct).
 """
 
