@@ -27,6 +27,7 @@ from opal_pipeline.reporting.results_tables import (
     normalized_scores,
     table1,
     table2,
+    table2_raw_returns,
     table3,
 )
 from opal_pipeline.reporting.style import colour, new_figure, save
@@ -171,7 +172,8 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     rows, dropped = unique_cells(read_all(data))
     build = ResultsBuild(out, parts=read_meta(data), duplicates=dropped)
     (out / "tables").mkdir(parents=True, exist_ok=True)
-    build.tables = [*table2(rows), *table1(rows, threshold)]
+    normalized_and_raw = zip(table2(rows), table2_raw_returns(rows), strict=True)  # one pair per Table 2
+    build.tables = [*(table for pair in normalized_and_raw for table in pair), *table1(rows, threshold)]
     accuracy = table3(rows)
     if accuracy is not None:
         build.tables.append(accuracy)

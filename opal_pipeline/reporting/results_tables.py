@@ -3,7 +3,7 @@ value beside every cell.
 
 - Table 2: normalized score per (variant, algorithm, task) and query method, mean with a 95%
   bootstrap confidence interval over seeds; GT-reward offline RL of the same (task, algorithm,
-  variant) = 100, random policy = 0.
+  variant) = 100, random policy = 0. Beside it the same cells' raw returns.
 - Table 1: raw returns with the GT, Avg and Zero rewards and the random policy, degradation %
   and the verdict at the threshold (25% in the paper).
 - Table 3: held-out pairwise accuracy after 5 and 10 rounds.
@@ -113,31 +113,82 @@ def _count_by(rows: list[ResultRow], field: str) -> dict[str, int]:
     return counts
 
 
-def table2(rows: list[ResultRow]) -> list[Table]:
-    """One Table 2 per (variant, algorithm): task rows, query-method columns, normalized."""
-    scores = normalized_scores(rows)
+@dataclass(frozen=True)
+class Table2Group:
+    """The cells of one Table 2: its (variant, algorithm), the query methods that have cells, and
+    per task (sorted) the last-round cells with a normalized score, baselines included."""
+
+    variant: str
+    algorithm: str
+    methods: list[str]
+    tasks: list[tuple[str, list[ResultRow]]]
+
+
+def table2_groups(rows: list[ResultRow], scores: dict[ResultRow, float]) -> list[Table2Group]:
+    """One group per (variant, algorithm) with query-method cells. A task with baselines only
+    (a Table 1 part) is left out unless the paper's Table 2 has its row."""
     paper = paper_values()
     last = [r for r in rows if not r.round and math.isfinite(scores[r])]  # reward-only rows: Table 3 alone
-    tables = []
+    groups = []
     for (variant, algorithm), group in _groups(last, "variant", "algorithm").items():
         methods = [m for m in QUERY_METHODS if any(r.method == m for r in group)]
         if not methods:
             continue
-        table = Table(f"table2_{algorithm}_{slug(variant)}", f"Table 2 ({algorithm.upper()}), {variant}: "
+        tasks = []
+        for (task,), cells in _groups(group, "task").items():
+            in_paper = any(("table2", algorithm, task, method) in paper for method in methods)
+            if in_paper or any(c.method in methods for c in cells):
+                tasks.append((task, cells))
+        groups.append(Table2Group(variant, algorithm, methods, tasks))
+    return groups
+
+
+def table2(rows: list[ResultRow]) -> list[Table]:
+    """One Table 2 per (variant, algorithm): task rows, query-method columns, normalized."""
+    scores = normalized_scores(rows)
+    paper = paper_values()
+    tables = []
+    for group in table2_groups(rows, scores):
+        algorithm, methods = group.algorithm, group.methods
+        table = Table(f"table2_{algorithm}_{slug(group.variant)}", f"Table 2 ({algorithm.upper()}), {group.variant}: "
                       "normalized score (GT reward = 100, random policy = 0), mean [95% bootstrap CI] over seeds",
                       ["task", "seeds", *methods], [], csv_header=["task", "method", "mean", "low", "high", "n",
                                                                "paper"], csv_rows=[])
-        for task, cells in _groups(group, "task").items():
-            in_paper = any(("table2", algorithm, task[0], method) in paper for method in methods)
-            if not in_paper and not any(c.method in methods for c in cells):
-                continue  # baselines only (a Table 1 part) of a task the paper's Table 2 has no row for
-            row = [task[0], _seeds([c for c in cells if c.method in methods])]
+        for task, cells in group.tasks:
+            row = [task, _seeds([c for c in cells if c.method in methods])]
             for method in methods:
                 interval = bootstrap_interval([scores[c] for c in cells if c.method == method])
-                value = paper.get(("table2", algorithm, task[0], method))
+                value = paper.get(("table2", algorithm, task, method))
                 row.append(_paper_note(interval, value, 1))
-                table.csv_rows.append([task[0], method, interval.mean, interval.low, interval.high, interval.n,
+                table.csv_rows.append([task, method, interval.mean, interval.low, interval.high, interval.n,
                                        "" if value is None else value])
+            table.rows.append(row)
+        tables.append(table)
+    return tables
+
+
+def table2_raw_returns(rows: list[ResultRow]) -> list[Table]:
+    """Each Table 2's raw returns: per task, the GT-reward policies (the normaliser's 100), the
+    random policy (its 0) and every query method, mean [95% bootstrap CI] over seeds of each
+    seed's evaluation return. The paper gives no raw Table 2 values, so none stand beside."""
+    scores = normalized_scores(rows)
+    tables = []
+    for group in table2_groups(rows, scores):
+        algorithm, methods = group.algorithm, group.methods
+        table = Table(f"table2raw_{algorithm}_{slug(group.variant)}", f"Table 2 ({algorithm.upper()}), "
+                      f"{group.variant}: raw returns, mean [95% bootstrap CI] over seeds; GT and the random policy "
+                      "are the normalized table's 100 and 0",
+                      ["task", "seeds", "GT", "random policy", *methods], [],
+                      csv_header=["task", "method", "mean", "low", "high", "n"], csv_rows=[])
+        for task, cells in group.tasks:
+            row = [task, _seeds([c for c in cells if c.method in methods])]
+            random_return = cells[0].random_return
+            for method in ("gt", "random policy", *methods):
+                interval = (Interval(random_return, random_return, random_return, 1) if method == "random policy"
+                            else bootstrap_interval([c.raw_return for c in cells if c.method == method]))
+                text = interval.text(1)
+                row.append(text.replace(" (1 seed)", "") if method == "random policy" else text)
+                table.csv_rows.append([task, method, interval.mean, interval.low, interval.high, interval.n])
             table.rows.append(row)
         tables.append(table)
     return tables

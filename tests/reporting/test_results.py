@@ -15,7 +15,7 @@ from opal_pipeline.reporting.results_data import (ResultRow, ResultsDataError, c
                                                   write_part)
 from opal_pipeline.reporting.results_index import build_results
 from opal_pipeline.reporting.results_tables import (bootstrap_interval, label_efficiency, normalized_scores, table1,
-                                                     table2, table3)
+                                                     table2, table2_raw_returns, table3)
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "workflows" / "tiny.yaml"
@@ -63,6 +63,19 @@ def test_table2_leaves_out_a_task_with_baselines_only_unless_the_paper_has_its_r
     assert sorted(r[0] for r in table.rows) == ["maze2d-medium", "maze2d-umaze"]  # the paper has medium's row
     [medium] = [r for r in table.rows if r[0] == "maze2d-medium"]
     assert "missing · paper 71.6" in medium[2]
+
+
+def test_table2s_raw_returns_show_its_normalisers_and_every_method_on_the_same_tasks():
+    rows = [row("gt", s, 100.0 + 10 * s) for s in range(3)] + [row("random", s, 40.0 + s) for s in range(3)]
+    rows += [row("ensemble-disagreement", 0, 70.0), row("zero", 0, 5.0, task="hopper-medium")]
+    [normalized] = table2(rows)
+    [raw] = table2_raw_returns(rows)
+    assert raw.header == ["task", "seeds", "GT", "random policy", "random", "ensemble-disagreement"]
+    assert [r[0] for r in raw.rows] == [r[0] for r in normalized.rows] == ["maze2d-umaze"]
+    task, seeds, gt, random_policy, trex, active = raw.rows[0]
+    assert gt.startswith("110.0 [") and random_policy == "10.0" and trex.startswith("41.0 [")
+    assert active == "70.0 (1 seed)" and "paper" not in "".join(raw.rows[0])  # no raw values in the paper
+    assert raw.name == "table2raw_awr_v" and raw.name != normalized.name
 
 
 def test_table1_degradation_matches_the_papers_formula():
