@@ -146,18 +146,26 @@ PLAN_COLUMNS = {"1": ("gt", "avg", "zero"), "2": QUERY_METHODS, "3": QUERY_METHO
 
 
 def _plan_status(match: list[ResultRow], columns: tuple[str, ...], why_missing: str) -> str:
-    """"done: N seeds (parts)" when every column has cells (N: the fewest seeds of a column),
-    "partly done: ..." naming the columns not run yet, or "not run: why"."""
+    """"done: N seeds (parts)" when every column has cells on as many seeds as the best-seeded
+    one, "partly done: ..." naming the columns not run yet or short of seeds (then the plan's
+    note), or "not run: why"."""
     if not match:
         return f"not run: {why_missing}"
     parts = ", ".join(sorted({r.part for r in match}))
     seeds = {column: {r.seed for r in match if r.method == column} for column in columns}
+    most = max((len(found) for found in seeds.values()), default=len({r.seed for r in match}))
     absent = [column for column, found in seeds.items() if not found]
-    if absent:
-        present = len({r.seed for r in match})
-        return f"partly done: {present} seeds ({parts}); not run yet: {', '.join(absent)}"
-    fewest = min((len(found) for found in seeds.values()), default=len({r.seed for r in match}))
-    return f"done: {fewest} seeds ({parts})"
+    short = [f"{column} ({len(found)} of {most})" for column, found in seeds.items() if 0 < len(found) < most]
+    if absent or short:
+        gaps = ([f"not run yet: {', '.join(absent)}"] if absent else []) + (
+            [f"fewer seeds: {', '.join(short)}"] if short else [])
+        plan_note = f". {why_missing}" if why_missing else ""  # what the rest costs, where the plan says
+        return f"partly done: {_seed_count(most)} ({parts}); {'; '.join(gaps)}{plan_note}"
+    return f"done: {_seed_count(most)} ({parts})"
+
+
+def _seed_count(n: int) -> str:
+    return f"{n} seed" + ("" if n == 1 else "s")
 
 
 def _duration(seconds: float | None) -> str:

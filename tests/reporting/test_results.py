@@ -253,10 +253,30 @@ def test_the_plan_says_which_rows_are_done_and_why_the_others_are_not(tmp_path):
     write_part(rows, tmp_path / "data", "demo")
     build_results(tmp_path / "data", tmp_path / "out")
     index = (tmp_path / "out" / "index.md").read_text()
-    assert "| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | done: 2 seeds (p) |" in index
+    others = ", ".join(f"{m} (2 of 3)" for m in QUERY_METHODS if m != "dropout-infogain")
+    assert ("| 2 | maze2d-umaze | awr | paper, 1,000 transitions, 10 RL updates, all data | "
+            f"partly done: 3 seeds (p); fewer seeds: {others} |") in index
     plan.write_text("table,task\n2,maze2d-umaze\n")
     with pytest.raises(ResultsDataError, match=r"plan.csv:2: expected the 8 fields .* 'algorithm' is missing"):
         build_results(tmp_path / "data", tmp_path / "out")
+
+
+def test_the_plan_calls_a_row_with_a_column_short_of_seeds_partly_done(tmp_path):
+    from opal_pipeline.reporting.results_tables import QUERY_METHODS
+
+    rows = [row(m, s, 60.0) for m in ("gt", *QUERY_METHODS[:-1]) for s in range(3)] + [row(QUERY_METHODS[-1], 0, 60.0)]
+    write_part(rows, tmp_path / "data", "demo")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "plan.csv").write_text(
+        "table,task,algorithm,protocol,dataset_steps,rl_updates,replay_buffer,why_missing\n"
+        "2,maze2d-umaze,awr,paper,1000,10,,two more seeds: 1 h\n")
+    build_results(tmp_path / "data", tmp_path / "out")
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert f"partly done: 3 seeds (p); fewer seeds: {QUERY_METHODS[-1]} (1 of 3). two more seeds: 1 h |" in index
+    rows += [row(QUERY_METHODS[-1], s, 60.0) for s in (1, 2)]
+    write_part(rows, tmp_path / "data", "demo")
+    build_results(tmp_path / "data", tmp_path / "out")
+    assert "| done: 3 seeds (p) |" in (tmp_path / "out" / "index.md").read_text()
 
 
 def test_a_row_records_the_rows_its_dataset_held(tmp_path):
