@@ -182,13 +182,12 @@ def table2_raw_returns(rows: list[ResultRow]) -> list[Table]:
                       csv_header=["task", "method", "mean", "low", "high", "n"], csv_rows=[])
         for task, cells in group.tasks:
             row = [task, _seeds([c for c in cells if c.method in methods])]
-            random_return = cells[0].random_return
-            for method in ("gt", "random policy", *methods):
-                interval = (Interval(random_return, random_return, random_return, 1) if method == "random policy"
-                            else bootstrap_interval([c.raw_return for c in cells if c.method == method]))
-                text = interval.text(1)
-                row.append(text.replace(" (1 seed)", "") if method == "random policy" else text)
-                table.csv_rows.append([task, method, interval.mean, interval.low, interval.high, interval.n])
+            random_return = cells[0].random_return  # one number per task, not a mean over seeds
+            gt, *learned = [bootstrap_interval([c.raw_return for c in cells if c.method == m]) for m in ("gt", *methods)]
+            row += [gt.text(1), f"{random_return:.1f}", *(interval.text(1) for interval in learned)]
+            table.csv_rows.append([task, "gt", gt.mean, gt.low, gt.high, gt.n])
+            table.csv_rows.append([task, "random policy", random_return, random_return, random_return, 1])
+            table.csv_rows += [[task, m, i.mean, i.low, i.high, i.n] for m, i in zip(methods, learned, strict=True)]
             table.rows.append(row)
         tables.append(table)
     return tables
