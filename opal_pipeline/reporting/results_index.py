@@ -207,10 +207,7 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
              f"{len(rows)} cells in {len(build.parts)} parts; {n_scored} with a normalized score.", ""]
     lines += _parts_section(build.parts, rows)
     lines += _plan_section(build.out / PLAN_FILE, rows)
-    if build.duplicates:
-        lines += [f"{len(build.duplicates)} rows repeat a cell and seed already read from an earlier part and are left "
-                  "out of the tables: " + ", ".join(sorted({f"{r.part}: {r.task}/{r.method}/seed{r.seed}"
-                                                            for r in build.duplicates})) + ".", ""]
+    lines += _duplicates_section(build.duplicates)
     for table in build.tables:
         lines += [f"## {table.title}", "", table.markdown(), ""]
         if table.note:
@@ -220,6 +217,34 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
         lines += [f"![{p.stem}](figures/{p.name})" for p in build.figures] + [""]
     lines += _analysis_section(build.out / ANALYSIS_FOLDER)
     return "\n".join(lines)
+
+
+def _duplicates_section(duplicates: list[ResultRow]) -> list[str]:
+    """One line per part and cell whose seeds an earlier part already gave (a part that reuses
+    cached GT policies, say), its seeds as ranges: `table2-hopper-a: hopper-random/gt, seeds 0-4`."""
+    if not duplicates:
+        return []
+    seeds: dict[tuple[str, str, str], set[int]] = {}
+    for row in duplicates:
+        seeds.setdefault((row.part, row.task, row.method), set()).add(row.seed)
+    lines = [f"{len(duplicates)} rows repeat a cell and seed already read from an earlier part and are left "
+             "out of the tables:", ""]
+    lines += [f"- {part}: {task}/{method}, {seed_ranges(found)}"
+              for (part, task, method), found in sorted(seeds.items())]
+    return lines + [""]
+
+
+def seed_ranges(seeds: set[int]) -> str:
+    """`{0, 1, 2, 4}` -> "seeds 0-2, 4"; `{3}` -> "seed 3"."""
+    ordered = sorted(seeds)
+    runs: list[list[int]] = []
+    for seed in ordered:
+        if runs and seed == runs[-1][-1] + 1:
+            runs[-1].append(seed)
+        else:
+            runs.append([seed])
+    text = ", ".join(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]) for run in runs)
+    return f"{'seed' if len(ordered) == 1 else 'seeds'} {text}"
 
 
 def _analysis_section(folder: Path) -> list[str]:

@@ -194,6 +194,15 @@ def test_a_cell_and_seed_in_two_parts_counts_once(tmp_path):
     assert len(build.duplicates) == 3 and {r.part for r in build.duplicates} == {"q"}
     index = (tmp_path / "out" / "index.md").read_text()
     assert "3 rows repeat a cell and seed" in index and "101.0 [100.0, 102.0]" in index  # part a's GT only
+    assert "- q: " in index and "/gt, seeds 0-2" in index  # one line per part and cell, seeds as a range
+
+
+def test_seed_ranges_join_consecutive_seeds():
+    from opal_pipeline.reporting.results_index import seed_ranges
+
+    assert seed_ranges({3}) == "seed 3"
+    assert seed_ranges({0, 1, 2, 4}) == "seeds 0-2, 4"
+    assert seed_ranges({5, 1, 7, 6}) == "seeds 1, 5-7"
 
 
 def test_a_trained_cell_beats_the_reward_only_row_of_an_earlier_part():
