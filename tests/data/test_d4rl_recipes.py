@@ -4,6 +4,7 @@ tasks, the behaviour stage (resumed through the store) and the shipped weights."
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -258,3 +259,28 @@ def test_shipped_weights_load_and_return_in_their_band(env, level):
 def test_something_is_shipped_or_the_note_says_why():
     """Hopper's medium level is shipped (issue 22); if it ever is removed this fails loudly."""
     assert ("hopper", "medium") in SHIPPED
+
+
+@pytest.mark.mujoco
+def test_behaviour_candidates_rolls_out_each_checkpoint_with_sampled_actions(tmp_path):
+    """scripts/behaviour_candidates.py on the committed hopper checkpoint folder: one row per
+    evaluation in the step range, the run's own deterministic mean beside the sampled one."""
+    import csv
+    import importlib.util
+
+    from opal_pipeline.rl.online import Progress
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("behaviour_candidates", root / "scripts" / "behaviour_candidates.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    folder = next((root / "behaviour_runs" / "hopper").iterdir())
+    out = tmp_path / "candidates.csv"
+    assert script.main(["hopper", str(folder), "--to-step", "10077", "--episodes", "2", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    evaluations = [e for e in Progress.read(folder).evaluations if e.step <= 10077]
+    assert [int(r["step"]) for r in rows] == [e.step for e in evaluations] == [5021, 10077]
+    assert [float(r["deterministic_mean"]) for r in rows] == [round(e.mean, 1) for e in evaluations]
+    assert all(r["sampled_episodes"] == "2" and float(r["sampled_std"]) >= 0 for r in rows)
+    with pytest.raises(SystemExit):
+        script.main(["hopper", str(tmp_path)])  # no progress.json there
