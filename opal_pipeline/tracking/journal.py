@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import fcntl
 import hashlib
+import http.client
 import json
 import os
 import time
@@ -42,7 +43,7 @@ JOURNAL_DIR = "tracking-journal"
 TRANSIENT = ("connection refused", "max retries exceeded", "failed to establish", "connection aborted",
              "read timed out", "timed out", "database is locked", "temporarily unavailable",
              "remote end closed", "connection reset", "error code 502", "error code 503", "error code 504",
-             "bad gateway", "service unavailable")
+             "bad gateway", "service unavailable", "connection broken", "incompleteread")
 Printer = Callable[[str], None]
 
 
@@ -51,7 +52,7 @@ def is_unreachable(err: BaseException) -> bool:
     seen: set[int] = set()
     while err is not None and id(err) not in seen:
         seen.add(id(err))
-        if isinstance(err, (ConnectionError, TimeoutError)):
+        if isinstance(err, (ConnectionError, TimeoutError, http.client.IncompleteRead)):  # the server died mid-reply
             return True
         if any(word in str(err).lower() for word in TRANSIENT):
             return True

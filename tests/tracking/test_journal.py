@@ -1,6 +1,8 @@
 """The tracking journal without a server: records queue while the tracker fails, are sent once in
 order when it answers, and a killed driver's journal (half-written last line too) is replayed."""
 
+import http.client
+
 from opal_pipeline.tracking.journal import JOURNAL_DIR, JournaledTracker, is_unreachable
 
 
@@ -62,6 +64,16 @@ def test_only_unreachable_errors_are_retried():
     assert is_unreachable(ConnectionError("x"))
     assert is_unreachable(RuntimeError("API request to http://h/api failed: Max retries exceeded"))
     assert not is_unreachable(ValueError("Invalid metric name: 'a b'"))
+    # the server killed while it answers (the chaos soak met it): MLflow wraps requests' error
+    assert is_unreachable(RuntimeError("API request to http://h/api/2.0/mlflow/runs/log-inputs failed with exception "
+                                       "('Connection broken: IncompleteRead(0 bytes read, 2 more expected)')"))
+    try:
+        try:
+            raise http.client.IncompleteRead(b"", 2)
+        except http.client.IncompleteRead as cause:
+            raise RuntimeError("API request failed") from cause
+    except RuntimeError as wrapped:
+        assert is_unreachable(wrapped)
 
 
 def _leave_unsent_journal(tmp_path, uri):
