@@ -331,3 +331,24 @@ def test_the_committed_results_page_is_what_the_committed_rows_make(tmp_path):
         "docs/results/index.md is stale: run `opal-pipe results build`")
     for made in sorted((tmp_path / "tables").glob("*.md")):
         assert made.read_text() == (root / "tables" / made.name).read_text(), f"{made.name} is stale"
+
+
+@pytest.mark.mujoco
+def test_still_policy_return_normalizes_doing_nothing_against_the_committed_gt(tmp_path, capsys):
+    """scripts/still_policy_return.py: action 0 in the task's env, normalized by the GT rows of
+    the data folder given (two GT seeds at -10 and 0 with the random policy at -310 here)."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("still", root / "scripts" / "still_policy_return.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    from dataclasses import replace
+
+    gt = [replace(row("gt", s, raw, task="halfcheetah-random"), random_return=-310.0) for s, raw in ((0, -10.0), (1, 0.0))]
+    write_part(gt, tmp_path / "data", "a")
+    assert script.main(["halfcheetah-random", "--episodes", "2", "--data", str(tmp_path / "data")]) == 0
+    printed = capsys.readouterr().out
+    still = float(printed.split("return ")[1].split(" +-")[0])
+    assert abs(still) < 5.0  # standing still earns about nothing on HalfCheetah
+    assert f"normalized: {100.0 * (still + 310.0) / 305.0:.1f} (GT -5.00 over 2 seeds = 100" in printed
