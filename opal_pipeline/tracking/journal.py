@@ -3,8 +3,8 @@
 `JournaledTracker` wraps the real tracker (built lazily by `connect`, so a sweep may even
 start while the server is down). Each call becomes a record: appended (and fsynced) to
 ``<store>/tracking-journal/<destination>-<id>.jsonl``, queued in memory, then sent in order.
-When sending fails because the server is unreachable (connection refused or timed out, SQLite
-locked), the driver carries on computing: one warning is printed, the records wait, and
+When sending fails because the server is unreachable (connection refused, timed out or cut off
+mid-reply, SQLite locked), the driver carries on computing: one warning is printed, the records wait, and
 sending is tried again on later calls with exponential backoff (2 s doubling to 60 s). When
 the server answers again the queue is flushed and one line says so. `finish_sweep` waits up
 to `flush_wait_s` for the server; records still unsent then stay in the journal, and the next
