@@ -20,9 +20,9 @@ from pathlib import Path
 
 import torch
 
-from opal_pipeline.data.d4rl_recipes import BehaviourPolicy, get_behaviour_env
-from opal_pipeline.evaluation.rollouts import rollout_returns
+from opal_pipeline.data.d4rl_recipes import get_behaviour_env
 from opal_pipeline.rl.online import Progress
+from opal_pipeline.stages.behaviour import sampled_returns
 
 FIELDS = ("step", "deterministic_mean", "deterministic_episodes", "sampled_mean", "sampled_std", "sampled_episodes")
 
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="CSV to write (else stdout only)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    spec = get_behaviour_env(args.env)
+    get_behaviour_env(args.env)  # an unknown env fails before any file is read
     progress = Progress.read(args.folder)
     if progress is None:
         parser.error(f"{args.folder}: no progress.json (not a behaviour checkpoint folder)")
@@ -45,8 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     for evaluation in progress.evaluations:
         if evaluation.step < args.from_step or (args.to_step is not None and evaluation.step > args.to_step):
             continue
-        policy = BehaviourPolicy.load(args.folder / evaluation.policy_file, spec.obs_dim, spec.act_dim, seed=0)
-        result = rollout_returns(lambda seed: spec.make_env(), policy.sample, args.episodes, 0, 1000)
+        result = sampled_returns(args.env, args.folder / evaluation.policy_file, args.episodes)
         row = {"step": evaluation.step, "deterministic_mean": round(evaluation.mean, 1),
                "deterministic_episodes": len(evaluation.returns),
                "sampled_mean": round(float(result.returns.mean()), 1),

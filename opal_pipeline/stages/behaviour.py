@@ -131,8 +131,7 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     training wall time and step rate, and per shipped level its checkpoint step, the mean
     return of `episodes` sampled-action episodes (what its data looks like) and the recorded
     band. Unfinished runs ship medium only (expert = published)."""
-    from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND, BehaviourPolicy
-    from opal_pipeline.evaluation.rollouts import rollout_returns
+    from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND
 
     folder = checkpoint_folder(store_root, params)
     progress = Progress.read(folder)
@@ -144,8 +143,7 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     spec = get_behaviour_env(params.env)
     shipped = {}
     for name, level in levels.items():
-        policy = BehaviourPolicy.load(Path(out) / f"policy-{name}.safetensors", spec.obs_dim, spec.act_dim, seed=0)
-        result = rollout_returns(lambda seed: spec.make_env(), policy.sample, episodes, 0, 1000)
+        result = sampled_returns(params.env, Path(out) / f"policy-{name}.safetensors", episodes)
         band = [MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert] if name == "medium" else None
         mean, std = float(result.returns.mean()), float(result.returns.std())
         margin = 3.0 * std / np.sqrt(CHECK_EPISODES)
@@ -164,3 +162,14 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     }
     (Path(out) / "provenance.json").write_text(json.dumps(provenance, indent=1, sort_keys=True))
     return provenance
+
+
+def sampled_returns(env: str, policy_file: Path, episodes: int):
+    """RolloutResult of `episodes` sampled-action episodes (what a level's data are made of) of
+    the policy in `policy_file`: start states seeded 0, 1, ..., the policy's noise seeded 0."""
+    from opal_pipeline.data.d4rl_recipes import BehaviourPolicy
+    from opal_pipeline.evaluation.rollouts import rollout_returns
+
+    spec = get_behaviour_env(env)
+    policy = BehaviourPolicy.load(policy_file, spec.obs_dim, spec.act_dim, seed=0)
+    return rollout_returns(lambda seed: spec.make_env(), policy.sample, episodes, 0, 1000)
