@@ -31,6 +31,12 @@ def chosen_levels(progress_path: Path) -> dict[str, int]:
     return {name: int(level["step"]) for name, level in read_levels(progress_path.parent).items()}
 
 
+def expert_return(progress_path: Path, published: float) -> float:
+    """The expert return the levels.json beside progress.json cut its band from, else `published`."""
+    path = progress_path.parent / "levels.json"
+    return float(json.loads(path.read_text())["expert_return"]) if path.is_file() else published
+
+
 def machine_of(progress_path: Path) -> str:
     """The machine the provenance.json beside progress.json names, else this CPU's model."""
     return read_provenance(progress_path.parent).get("cpu") or cpu_model()
@@ -47,12 +53,12 @@ def main(env: str, progress_path: str, out: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(steps, mean, marker="o", ms=3, label="SAC eval return (deterministic, 5 episodes)")
     ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
-    expert = spec.published_expert
+    expert = expert_return(Path(progress_path), spec.published_expert)
     ax.axhline(MEDIUM_FRACTION * expert, color="C1", ls="--", label=f"medium threshold: 1/3 of {expert:.0f}")
     ax.axhspan(MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert, color="C1", alpha=0.08, label="medium band 25-45%")
     if env in PUBLISHED_1M_BAND:
         low, high = PUBLISHED_1M_BAND[env]
-        ax.axhspan(low, high, color="C2", alpha=0.08, label="published SAC at 1M steps (CleanRL, 5 seeds)")
+        ax.axhspan(low, high, color="C2", alpha=0.08, label="published SAC within 1M steps (CleanRL to Tianshou)")
     levels = chosen_levels(Path(progress_path))
     for name, step in levels.items():
         ax.axvline(step, color="C3", ls=":", lw=1)

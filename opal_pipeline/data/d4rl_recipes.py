@@ -8,8 +8,9 @@ expert's return, "expert" the end of training. Then, as its scripts do:
   tanh-Gaussian, no extra noise) for ``num_data`` = 1M transitions in whole episodes of at most
   1000 steps (``timeouts`` at step 1000, ``terminals`` when the env ends earlier), the last
   episode cut at 1M;
-* the medium level: the first checkpoint whose evaluation return lies in 25-45% of the expert's
-  (``select_levels``; D4RL: "about a third");
+* the medium level: the first checkpoint whose sampled-action return lies in 25-45% of the
+  expert's (``select_levels``; D4RL: "about a third"); the expert: the best of the run's last
+  checkpoints by the same measure (D4RL: the end of training);
 * ``convert_buffer.py``: "medium-replay" is the replay buffer as it is, every transition the
   agent saw up to the medium checkpoint (random warm-up steps included);
 * ``stitch_dataset.py``: "medium-expert" = the medium data up to its last complete episode,
@@ -70,11 +71,14 @@ class BehaviourEnv:
         return make_locomotion_env(self.env_id, seed)
 
 
-PUBLISHED_1M_BAND = {"hopper": (1481.20, 2819.87)}
-"""Published SAC returns at exactly 1M steps: CleanRL's sac_continuous_action on Hopper-v4, seeds
-1-5 (Hugging Face sdpkjc/Hopper-v4-sac_continuous_action-seed1..5: 2712.63, 1481.20, 2600.97,
-2819.87, 1680.67); v4 and v5 share Hopper's model and reward. The band an expert run here should
-reach."""
+PUBLISHED_1M_BAND = {"hopper": (1481.20, 3593.70)}
+"""Published SAC returns within the first 1M steps on Hopper, the band an expert run here should
+reach. Low: CleanRL's sac_continuous_action on Hopper-v4 at exactly 1M steps, its weakest of
+seeds 1-5 (Hugging Face sdpkjc/Hopper-v4-sac_continuous_action-seed1..5: 2712.63, 1481.20,
+2600.97, 2819.87, 1680.67). High: Tianshou's MuJoCo benchmark (thu-ml/tianshou
+examples/mujoco/README.md), SAC on Hopper-v3 3542.2 +- 51.5, the best average over 10 seeds in
+the first 1M steps plus one standard deviation; the same table reads SpinningUp ~3150 and the
+SAC paper ~3370. v3, v4 and v5 share Hopper's model and reward."""
 MINARI_SOURCE = ("farama-minari/{env}-SAC-expert on Hugging Face (the SB3 SAC policy behind Minari's "
                  "mujoco/{task}/expert-v0 datasets), self-reported mean_reward")
 BEHAVIOUR_ENVS: dict[str, BehaviourEnv] = {
@@ -100,34 +104,85 @@ def get_behaviour_env(task: str) -> BehaviourEnv:
 
 # --------------------------------------------------------------------------- levels
 
+EXPERT_WINDOW = 10
+"""A finished run's expert is the best of its last this many checkpoints (D4RL: "the end of
+training"); Hopper's evaluations swing between checkpoints of a converged run (650-1,000 one
+checkpoint, 3,400-3,500 the next), so the very last one would make the expert a coin toss."""
+SELECTION_EPISODES = 50
+"""Sampled-action episodes each candidate checkpoint is measured with (start states seeded
+0, 1, ...; the policy's noise seeded 0), as its data would be rolled out."""
+
+
 @dataclass(frozen=True)
 class Level:
-    """A chosen checkpoint: its step, its evaluation return and its policy file."""
+    """A chosen checkpoint: its step, its sampled-action mean return (what its data look like),
+    its policy file and the run's own deterministic evaluation of it."""
 
     step: int
     mean_return: float
     policy_file: str
+    deterministic_return: float
 
 
-def select_levels(evaluations: Sequence[tuple[int, float, str]], expert_return: float,
-                  finished: bool) -> dict[str, Level]:
-    """The D4RL levels of a run from its (step, mean return, policy file) evaluations, in order.
+@dataclass(frozen=True)
+class LevelChoice:
+    """The levels of a run; `expert_return` cuts the medium band (`expert_source` says whose
+    it is); `measured` maps each step measured on the way to its sampled returns (shape (E,))."""
 
-    "medium": the first evaluation whose return lies in MEDIUM_BAND (25-45%) of expert_return,
-    D4RL's "about a third"; Hopper's returns jump (400 -> 1935 -> 700 here), so the literal
-    "first to reach 1/3" can land far above a third; when no evaluation lies in the band, that
-    literal rule is the fallback. "expert": the last evaluation, only when the run `finished`
-    (reached its total steps). A level not reached is absent.
+    levels: dict[str, Level]
+    expert_return: float
+    expert_source: str
+    measured: dict[int, np.ndarray]
+
+
+def select_levels(evaluations: Sequence[tuple[int, float, str]], measure: Callable[[str], np.ndarray],
+                  published_expert: float, finished: bool, published_source: str = "published",
+                  expert_window: int = EXPERT_WINDOW) -> LevelChoice:
+    """The D4RL levels of a run from its (step, deterministic mean return, policy file)
+    evaluations, in order; `measure(policy_file)` rolls a checkpoint out with sampled actions
+    and returns its episode returns (shape (E,)), the measure both choices use.
+
+    "expert" (only when the run `finished`): the checkpoint of the last `expert_window` with
+    the highest sampled mean; that mean is the expert return. An unfinished run has no expert
+    and cuts its band from `published_expert`. "medium": the first checkpoint whose sampled
+    mean lies in MEDIUM_BAND (25-45%) of the expert return, D4RL's "about a third"; Hopper's
+    returns jump (400 -> 1,127 -> 683 here), so the literal "first to reach 1/3" can land far
+    above a third; when no checkpoint lies in the band, that literal rule is the fallback.
+    Checkpoints are measured lazily in order, each once; a level not reached is absent.
     """
-    low, high = (fraction * expert_return for fraction in MEDIUM_BAND)
-    in_band = [e for e in evaluations if low <= e[1] <= high]
-    reaching = [e for e in evaluations if e[1] >= MEDIUM_FRACTION * expert_return]
+    measured: dict[int, np.ndarray] = {}
+
+    def sampled_mean(evaluation) -> float:
+        step, _, policy_file = evaluation
+        if step not in measured:
+            measured[step] = np.asarray(measure(policy_file), dtype=np.float64)
+        return float(measured[step].mean())
+
+    def level(evaluation) -> Level:
+        step, deterministic, policy_file = evaluation
+        return Level(int(step), sampled_mean(evaluation), policy_file, float(deterministic))
+
     levels: dict[str, Level] = {}
-    if in_band or reaching:
-        levels["medium"] = Level(*(in_band or reaching)[0])
+    expert_return, source = published_expert, published_source
     if finished and evaluations:
-        levels["expert"] = Level(*evaluations[-1])
-    return levels
+        best = max(evaluations[-expert_window:], key=sampled_mean)  # ties: the earliest
+        levels["expert"] = level(best)
+        expert_return = levels["expert"].mean_return
+        source = (f"this run's expert: the best of its last {expert_window} checkpoints by the mean of "
+                  f"{len(measured[best[0]])} sampled-action episodes")
+    low, high = (fraction * expert_return for fraction in MEDIUM_BAND)
+    first_reaching = None
+    for evaluation in evaluations:
+        value = sampled_mean(evaluation)
+        if low <= value <= high:
+            levels["medium"] = level(evaluation)
+            break
+        if first_reaching is None and value >= MEDIUM_FRACTION * expert_return:
+            first_reaching = evaluation
+    else:
+        if first_reaching is not None:
+            levels["medium"] = level(first_reaching)
+    return LevelChoice(levels, float(expert_return), source, measured)
 
 
 # --------------------------------------------------------------------------- policies

@@ -7,7 +7,8 @@ behaviour/<key>``), so a rerun of the same key resumes from the last checkpoint 
 step 0; once total_steps are done the stage publishes:
 
 * ``progress.json``: the evaluation history (step, wall seconds, returns, policy file);
-* ``levels.json``: the chosen levels (d4rl_recipes.select_levels) with the expert return used;
+* ``levels.json``: the chosen levels (d4rl_recipes.select_levels: each candidate checkpoint
+  measured with SELECTION_EPISODES sampled-action episodes) with the expert return used;
 * ``policy-medium.safetensors`` / ``policy-expert.safetensors``: the acting parts;
 * ``medium-replay.parquet``: the replay buffer up to the medium checkpoint.
 
@@ -25,7 +26,14 @@ import numpy as np
 from pathlib import Path
 from typing import Any
 
-from opal_pipeline.data.d4rl_recipes import get_behaviour_env, replay_dataset, select_levels
+from opal_pipeline.data.d4rl_recipes import (
+    EXPERT_WINDOW,
+    SELECTION_EPISODES,
+    LevelChoice,
+    get_behaviour_env,
+    replay_dataset,
+    select_levels,
+)
 from opal_pipeline.data.schema import write_parquet
 from opal_pipeline.rl.base import config_from_dict
 from opal_pipeline.rl.online import PROGRESS_FILE, OnlineConfig, OnlineRun, Progress, read_buffer
@@ -34,10 +42,19 @@ from opal_pipeline.stages.base import StageContext, StageDef, StageOutput
 from opal_pipeline.stages.params import StageParams
 from opal_pipeline.store.keys import stage_key
 
-VERSION = 1
+VERSION = 2
+"""2: levels chosen by sampled-action returns, the expert as the best of the last checkpoints
+(1: by the run's deterministic evaluations, the expert its last one)."""
+TRAINING_VERSION = 1
+"""The version of the SAC run itself, which names its checkpoint folder: choosing levels
+differently (VERSION) reuses a run already trained."""
 CHECK_EPISODES = 10
 """Episodes the shipped-weights test rolls out; its recorded band is the export's mean return
 +- 3 standard errors of a CHECK_EPISODES-episode mean."""
+SELECTION_RULE = (f"each candidate checkpoint measured by {SELECTION_EPISODES} sampled-action episodes; "
+                  f"expert: the best of the last {EXPERT_WINDOW} checkpoints of a finished run; medium: the "
+                  f"first checkpoint within 25-45% of the expert return (stage behaviour v{VERSION})")
+"""What provenance.json records as the rule the levels were chosen by."""
 LEVELS_FILE = "levels.json"
 REPLAY_FILE = "medium-replay.parquet"
 
@@ -63,12 +80,18 @@ def behaviour_params(env: str, seed: int = 0, sac: dict[str, Any] | None = None,
 
 
 def behaviour_key(params: BehaviourParams) -> str:
+    """The key of the stage's published level folder."""
     return stage_key("behaviour", VERSION, params.key_fields(), {})
+
+
+def training_key(params: BehaviourParams) -> str:
+    """The key of the SAC run of `params` (its checkpoint folder's name)."""
+    return stage_key("behaviour", TRAINING_VERSION, params.key_fields(), {})
 
 
 def checkpoint_folder(store_root: Path, params: BehaviourParams) -> Path:
     """Where a run of `params` keeps its checkpoints between attempts."""
-    return Path(store_root) / "checkpoints" / "behaviour" / behaviour_key(params)
+    return Path(store_root) / "checkpoints" / "behaviour" / training_key(params)
 
 
 def make_run(params: BehaviourParams, folder: Path, log=lambda message: None) -> OnlineRun:
@@ -80,12 +103,17 @@ def make_run(params: BehaviourParams, folder: Path, log=lambda message: None) ->
     return OnlineRun(lambda: spec.make_env(), agent, online, params.seed, folder, log)
 
 
-def run_levels(progress: Progress, params: BehaviourParams, finished: bool) -> tuple[dict, float]:
-    """(levels, expert return used): our final return once finished, else the published one."""
+def choose_levels(progress: Progress, params: BehaviourParams, folder: Path, finished: bool) -> LevelChoice:
+    """The levels of the run in `folder` (d4rl_recipes.select_levels), each candidate measured
+    by `sampled_returns` over SELECTION_EPISODES; unfinished runs cut the medium band from the
+    published expert return."""
     spec = get_behaviour_env(params.env)
     evaluations = [(e.step, e.mean, e.policy_file) for e in progress.evaluations]
-    expert = evaluations[-1][1] if finished and evaluations else spec.published_expert
-    return select_levels(evaluations, expert, finished), expert
+
+    def measure(policy_file: str) -> np.ndarray:
+        return sampled_returns(params.env, folder / policy_file, SELECTION_EPISODES).returns
+
+    return select_levels(evaluations, measure, spec.published_expert, finished, spec.published_source)
 
 
 def _store_root(ctx: StageContext) -> Path:
@@ -97,26 +125,31 @@ def run(ctx: StageContext) -> StageOutput:
     p = ctx.params
     folder = checkpoint_folder(_store_root(ctx), p)
     progress = make_run(p, folder, lambda message: ctx.progress(0, 0, "", message)).run()  # notes only
-    levels, expert = run_levels(progress, p, finished=True)
-    write_level_folder(folder, levels, expert, ctx.out)
-    metrics = {f"behaviour/{name}_return": level.mean_return for name, level in levels.items()}
-    metrics.update({f"behaviour/{name}_step": float(level.step) for name, level in levels.items()})
+    choice = choose_levels(progress, p, folder, finished=True)
+    write_level_folder(folder, choice, ctx.out)
+    metrics = {f"behaviour/{name}_return": level.mean_return for name, level in choice.levels.items()}
+    metrics.update({f"behaviour/{name}_step": float(level.step) for name, level in choice.levels.items()})
     metrics["behaviour/wall_s"] = progress.wall_s
     series = {"behaviour/eval_return": [(e.step, e.mean) for e in progress.evaluations]}
     return StageOutput(metrics=metrics, series=series)
 
 
-def write_level_folder(folder: Path, levels: dict, expert: float, out: Path) -> None:
-    """From checkpoint `folder` into `out`: progress.json, levels.json, the level policies and
+def write_level_folder(folder: Path, choice: LevelChoice, out: Path) -> None:
+    """From checkpoint `folder` into `out`: progress.json, levels.json (the levels, the expert
+    return and its source, every measured checkpoint's sampled mean), the level policies and
     the medium-replay buffer (data/behaviour_library.py reads this layout)."""
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(folder / PROGRESS_FILE, out / PROGRESS_FILE)
-    for name, level in levels.items():
+    for name, level in choice.levels.items():
         shutil.copyfile(folder / level.policy_file, out / f"policy-{name}.safetensors")
-    if "medium" in levels:
-        write_parquet(replay_dataset(read_buffer(folder, levels["medium"].step)), out / REPLAY_FILE)
+    if "medium" in choice.levels:
+        write_parquet(replay_dataset(read_buffer(folder, choice.levels["medium"].step)), out / REPLAY_FILE)
+    measured = {str(step): {"mean": float(r.mean()), "std": float(r.std()), "episodes": len(r)}
+                for step, r in sorted(choice.measured.items())}
     (out / LEVELS_FILE).write_text(json.dumps(
-        {"expert_return": expert, "levels": {k: vars(v) for k, v in levels.items()}}, indent=1, sort_keys=True))
+        {"expert_return": choice.expert_return, "expert_source": choice.expert_source,
+         "levels": {k: vars(v) for k, v in choice.levels.items()}, "measured": measured},
+        indent=1, sort_keys=True))
 
 
 STAGE = StageDef("behaviour", VERSION, run, BehaviourParams, memory_mb=2048)
@@ -125,12 +158,13 @@ STAGE = StageDef("behaviour", VERSION, run, BehaviourParams, memory_mb=2048)
 # ---------------------------------------------------------------- shipping a run's levels
 
 def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_command: str,
-                  machine: str, episodes: int = 50) -> dict[str, Any]:
+                  machine: str) -> dict[str, Any]:
     """Write the level folder of the (possibly unfinished) run of `params` into `out`, plus
     provenance.json: the command, the `machine` it trained on (CPU model, threads, load),
-    training wall time and step rate, and per shipped level its checkpoint step, the mean
-    return of `episodes` sampled-action episodes (what its data looks like) and the recorded
-    band. Unfinished runs ship medium only (expert = published)."""
+    training wall time and step rate, the selection rule, and per shipped level its checkpoint
+    step, the mean and spread of the SELECTION_EPISODES sampled-action episodes it was chosen
+    by (what its data look like) and the recorded band. Unfinished runs ship medium only
+    (expert = published)."""
     from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND
 
     folder = checkpoint_folder(store_root, params)
@@ -138,27 +172,25 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     if progress is None:
         raise ValueError(f"{folder}: no checkpoint yet; train first (scripts/train_behaviour.py)")
     finished = progress.step >= config_from_dict(OnlineConfig, params.online, "behaviour.online").total_steps
-    levels, expert = run_levels(progress, params, finished)
-    write_level_folder(folder, levels, expert, Path(out))
-    spec = get_behaviour_env(params.env)
+    choice = choose_levels(progress, params, folder, finished)
+    write_level_folder(folder, choice, Path(out))
+    expert = choice.expert_return
     shipped = {}
-    for name, level in levels.items():
-        result = sampled_returns(params.env, Path(out) / f"policy-{name}.safetensors", episodes)
+    for name, level in choice.levels.items():
+        returns = choice.measured[level.step]
         band = [MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert] if name == "medium" else None
-        mean, std = float(result.returns.mean()), float(result.returns.std())
+        mean, std = float(returns.mean()), float(returns.std())
         margin = 3.0 * std / np.sqrt(CHECK_EPISODES)
-        shipped[name] = {"step": level.step, "checkpoint_eval_return": level.mean_return,
-                         "eval_return": mean, "eval_return_std": std, "eval_episodes": episodes, "band": band,
+        shipped[name] = {"step": level.step, "checkpoint_eval_return": level.deterministic_return,
+                         "eval_return": mean, "eval_return_std": std, "eval_episodes": len(returns), "band": band,
                          "in_band": None if band is None else bool(band[0] <= mean <= band[1]),
                          "check_band": [mean - margin, mean + margin], "check_episodes": CHECK_EPISODES}
     provenance = {
-        "env_id": spec.env_id, "stage_key": behaviour_key(params), "params": params.key_fields(),
-        "train_command": train_command, "training_wall_s": progress.wall_s, "steps": progress.step,
-        "seconds_per_step": progress.wall_s / max(progress.step, 1), "finished": finished,
-        "expert_return_used": expert,
-        "expert_source": "this run's final evaluation" if finished else spec.published_source,
-        "levels": shipped,
-        "cpu": machine,
+        "env_id": get_behaviour_env(params.env).env_id, "stage_key": training_key(params),
+        "params": params.key_fields(), "train_command": train_command, "training_wall_s": progress.wall_s,
+        "steps": progress.step, "seconds_per_step": progress.wall_s / max(progress.step, 1), "finished": finished,
+        "expert_return_used": expert, "expert_source": choice.expert_source, "selection_rule": SELECTION_RULE,
+        "levels": shipped, "cpu": machine,
     }
     (Path(out) / "provenance.json").write_text(json.dumps(provenance, indent=1, sort_keys=True))
     return provenance

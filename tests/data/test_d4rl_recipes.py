@@ -40,17 +40,53 @@ def _data(lengths, terminal_last=True, start_id=0):
 
 # ---------------------------------------------------------------- pure recipe pieces
 
-def test_select_levels_takes_the_first_in_band_and_the_end():
-    evals = [(5000, 100.0, "a"), (10000, 900.0, "b"), (15000, 334.0, "c"), (20000, 200.0, "d"), (25000, 990.0, "e")]
-    levels = recipes.select_levels(evals, expert_return=1000.0, finished=True)
-    assert (levels["medium"].step, levels["medium"].policy_file) == (15000, "c")  # 900 overshoots 45%
-    assert (levels["expert"].step, levels["expert"].mean_return) == (25000, 990.0)
-    unfinished = recipes.select_levels(evals, expert_return=1000.0, finished=False)
-    assert set(unfinished) == {"medium"}
-    assert recipes.select_levels(evals[:1], 1000.0, finished=False) == {}
-    # No evaluation in 25-45%: D4RL's literal rule, the first to reach 1/3.
-    jumpy = [(1, 100.0, "a"), (2, 900.0, "b"), (3, 800.0, "c")]
-    assert recipes.select_levels(jumpy, 1000.0, finished=False)["medium"].step == 2
+def _measure_from(sampled: dict[str, float], calls: list[str] | None = None):
+    """A fake `measure`: each policy file's sampled returns are two episodes around its value."""
+    def measure(policy_file: str) -> np.ndarray:
+        if calls is not None:
+            calls.append(policy_file)
+        return np.array([sampled[policy_file] - 1.0, sampled[policy_file] + 1.0])
+    return measure
+
+
+def test_select_levels_judges_by_sampled_returns_and_takes_the_best_late_expert():
+    # (step, deterministic mean, policy file): the deterministic returns mislead on purpose.
+    evals = [(5000, 100.0, "a"), (10000, 900.0, "b"), (15000, 334.0, "c"), (20000, 200.0, "d"),
+             (25000, 990.0, "e"), (30000, 400.0, "f")]
+    sampled = {"a": 90.0, "b": 480.0, "c": 250.0, "d": 420.0, "e": 1000.0, "f": 600.0}
+    choice = recipes.select_levels(evals, _measure_from(sampled), published_expert=5000.0, finished=True,
+                                   expert_window=3)
+    expert = choice.levels["expert"]
+    assert (expert.step, expert.mean_return, expert.deterministic_return) == (25000, 1000.0, 990.0)
+    assert choice.expert_return == 1000.0 and "last 3 checkpoints" in choice.expert_source
+    # 480 overshoots 45% of 1000 (b); c is 25% by the sampled measure though 33% deterministic.
+    medium = choice.levels["medium"]
+    assert (medium.step, medium.policy_file, medium.mean_return) == (15000, "c", 250.0)
+    assert sorted(choice.measured) == [5000, 10000, 15000, 20000, 25000, 30000]
+    assert choice.measured[15000].tolist() == [249.0, 251.0]
+
+
+def test_select_levels_unfinished_cuts_the_band_from_the_published_expert_and_measures_lazily():
+    evals = [(1, 0.0, "a"), (2, 0.0, "b"), (3, 0.0, "c"), (4, 0.0, "d")]
+    calls: list[str] = []
+    choice = recipes.select_levels(evals, _measure_from({"a": 10.0, "b": 300.0, "c": 500.0, "d": 900.0}, calls),
+                                   published_expert=1000.0, finished=False, published_source="a paper")
+    assert set(choice.levels) == {"medium"} and choice.levels["medium"].step == 2
+    assert (choice.expert_return, choice.expert_source) == (1000.0, "a paper")
+    assert calls == ["a", "b"]  # stops at the first in band; each checkpoint measured once
+    nothing = recipes.select_levels(evals[:1], _measure_from({"a": 10.0}), 1000.0, finished=False)
+    assert nothing.levels == {}
+    # No checkpoint in 25-45%: D4RL's literal rule, the first to reach 1/3.
+    jumpy = recipes.select_levels(evals[:3], _measure_from({"a": 100.0, "b": 900.0, "c": 800.0}), 1000.0,
+                                  finished=False)
+    assert jumpy.levels["medium"].step == 2
+
+
+def test_select_levels_expert_ties_go_to_the_earliest_and_one_checkpoint_serves_both():
+    evals = [(1, 5.0, "a"), (2, 5.0, "b")]
+    choice = recipes.select_levels(evals, _measure_from({"a": 30.0, "b": 30.0}), 1000.0, finished=True)
+    assert choice.levels["expert"].step == 1
+    assert choice.levels["medium"].step == 1  # 30 is 100% of itself: the literal fallback (>= 1/3)
 
 
 def test_stitch_cuts_the_first_at_its_last_episode_end_and_caps_rows():
@@ -206,7 +242,18 @@ def test_cli_train_behaviour_trains_in_the_store_then_builds(tmp_path, monkeypat
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert out.is_file() and "200 transitions" in result.output
-    assert (tmp_path / "store" / "checkpoints" / "behaviour" / behaviour.behaviour_key(tiny)).is_dir()
+    assert behaviour.checkpoint_folder(tmp_path / "store", tiny).is_dir()
+
+
+def test_choosing_levels_anew_keeps_the_trained_runs_folder():
+    """Stage v2 chose levels differently from v1 but the SAC run is the same: its checkpoint
+    folder keeps v1's name (hopper's committed run and provenance), its published key moves."""
+    from opal_pipeline.stages import behaviour
+
+    params = behaviour.behaviour_params("hopper")
+    assert behaviour.checkpoint_folder(Path("s"), params).name == lib.read_provenance(
+        lib.shipped_folder("hopper"))["stage_key"]
+    assert behaviour.behaviour_key(params) != behaviour.training_key(params)
 
 
 @pytest.mark.slow
@@ -219,13 +266,15 @@ def test_export_ships_a_runs_levels_with_their_provenance(tmp_path):
     params = behaviour.behaviour_params("hopper", 0, sac=SMALL, online=TINY_ONLINE)
     behaviour.make_run(params, behaviour.checkpoint_folder(tmp_path, params)).run()
     out = tmp_path / "shipped"
-    provenance = behaviour.export_levels(tmp_path, params, out, "train it so", "a test CPU x2", episodes=3)
+    provenance = behaviour.export_levels(tmp_path, params, out, "train it so", "a test CPU x2")
     assert provenance["finished"] and provenance["cpu"] == "a test CPU x2"
     assert provenance["train_command"] == "train it so" and provenance["steps"] == 300
     assert set(provenance["levels"]) == {"medium", "expert"} == set(lib.read_levels(out))
     medium = provenance["levels"]["medium"]
-    assert medium["eval_episodes"] == 3 and medium["in_band"] == (medium["band"][0] <= medium["eval_return"]
-                                                                  <= medium["band"][1])
+    assert medium["eval_episodes"] == recipes.SELECTION_EPISODES
+    assert medium["in_band"] == (medium["band"][0] <= medium["eval_return"] <= medium["band"][1])
+    assert provenance["selection_rule"] == behaviour.SELECTION_RULE
+    assert provenance["stage_key"] == behaviour.checkpoint_folder(tmp_path, params).name
     assert provenance["levels"]["expert"]["band"] is None
     assert json.loads((out / "provenance.json").read_text()) == json.loads(json.dumps(provenance))
     assert len(lib.build("hopper", "medium-replay", 10**6, 0, out)) == medium["step"]
