@@ -45,6 +45,7 @@ def export(
                                                                      "--until reward part: Table 3 rows)"),
 ) -> None:
     """Write the finished cells of a sweep as `<data>/<part>.csv` (+ `.meta.json`)."""
+    from opal_pipeline.data.behaviour_library import data_tags
     from opal_pipeline.reporting.collect import collect
     from opal_pipeline.tracking.mlflow_tracker import default_tracking_uri
     from opal_pipeline.reporting.results_data import ResultsDataError, cpu_model, rows_from_results, write_part
@@ -72,7 +73,7 @@ def export(
             "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "status": ("reward models only" if rewards_only else "complete" if results.complete
                        else f"partial: {len(results.incomplete())} cells missing"),
-            "cells": len(rows)}
+            "cells": len(rows), "behaviour_data": data_tags(row.task for row in rows)}
     (data / f"{part}.meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     typer.echo(f"{len(rows)} cells of {len(results.cells)} written to {path} ({meta['status']})")
 

@@ -174,6 +174,17 @@ def content_tag(task: str, level: str) -> str:
     return digest.hexdigest()[:12]
 
 
+def data_tags(tasks) -> dict[str, str]:
+    """{task: content_tag} for the D4RL-level tasks among `tasks` (others are left out): what a
+    results part records, so that a part made from levels since replaced can be told apart."""
+    tags = {}
+    for task in sorted(set(tasks)):
+        found = dataset_level(task)
+        if found is not None:
+            tags[task] = content_tag(*found)
+    return tags
+
+
 def episode_return_summary(data: TransitionDataset) -> dict[str, float]:
     """Mean return of the complete episodes (ending in a terminal or a 1000-step timeout of an
     uncut episode), their count, and the mean over all episodes including a cut last one."""

@@ -41,6 +41,7 @@ class ResultsBuild:
     figures: list[Path] = field(default_factory=list)
     parts: list[dict] = field(default_factory=list)
     duplicates: list[ResultRow] = field(default_factory=list)  # rows of a cell and seed read earlier
+    superseded: dict[str, str] = field(default_factory=dict)  # part -> why its rows are left out
 
 
 def read_meta(data: Path) -> list[dict]:
@@ -52,6 +53,23 @@ def read_meta(data: Path) -> list[dict]:
         except json.JSONDecodeError as error:
             raise ValueError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
     return metas
+
+
+def superseded_parts(parts: list[dict]) -> dict[str, str]:
+    """{part: why} for each part whose ``behaviour_data`` (the content tag of every D4RL-level
+    task it used, recorded at export) differs from the levels shipped now: its data came from
+    a behaviour policy since replaced, so its rows no longer describe the task of that name."""
+    from opal_pipeline.data.behaviour_library import data_tags
+
+    out = {}
+    for meta in parts:
+        recorded = meta.get("behaviour_data") or {}
+        current = data_tags(recorded)
+        changed = [f"{task} {recorded[task]} -> {current[task]}" for task in sorted(recorded)
+                   if current.get(task) != recorded[task]]
+        if changed:
+            out[meta["part"]] = "made from behaviour levels since replaced (" + ", ".join(changed) + ")"
+    return out
 
 
 def best_active(curves: dict[str, list[tuple[int, Interval]]]) -> str | None:
@@ -80,16 +98,19 @@ def efficiency_figure(task: str, label: str, curves: dict[str, list[tuple[int, I
     return save(fig, path)
 
 
-def _parts_section(parts: list[dict], rows: list[ResultRow]) -> list[str]:
-    counts: dict[str, int] = {}
+def _parts_section(parts: list[dict], rows: list[ResultRow], superseded: dict[str, str]) -> list[str]:
+    counts: dict[str, int | str] = {}
     for r in rows:
         counts[r.part] = counts.get(r.part, 0) + 1
+    for part in superseded:
+        counts[part] = "0 (left out)"
     lines = ["## Parts (what has been run)", "",
              "| part | status | cells | command | wall time | stage compute time | CPU | commit |",
              "|---|---|---|---|---|---|---|---|"]
     for meta in parts:
         wall = meta.get("wall_time_s")
-        lines.append(f"| {meta['part']} | {meta.get('status', '?')} | {counts.get(meta['part'], 0)} | "
+        status = f"superseded: {superseded[meta['part']]}" if meta["part"] in superseded else meta.get("status", "?")
+        lines.append(f"| {meta['part']} | {status} | {counts.get(meta['part'], 0)} | "
                      f"`{meta.get('command', '?')}` | {_duration(wall)} | {_duration(meta.get('compute_time_s'))} | "
                      f"{meta.get('cpu', '?')} | {meta.get('commit', '?')[:12]} |")
     return lines + [""]
@@ -177,8 +198,10 @@ def _duration(seconds: float | None) -> str:
 def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) -> ResultsBuild:
     """Every table and figure from the rows under `data`, written under `out`."""
     data, out = Path(data), Path(out)
-    rows, dropped = unique_cells(read_all(data))
-    build = ResultsBuild(out, parts=read_meta(data), duplicates=dropped)
+    parts = read_meta(data)
+    superseded = superseded_parts(parts)
+    rows, dropped = unique_cells([r for r in read_all(data) if r.part not in superseded])
+    build = ResultsBuild(out, parts=parts, duplicates=dropped, superseded=superseded)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     normalized_and_raw = zip(table2(rows), table2_raw_returns(rows), strict=True)  # one pair per Table 2
     build.tables = [*(table for pair in normalized_and_raw for table in pair), *table1(rows, threshold)]
@@ -205,7 +228,7 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
              "paper's values (`opal_pipeline/reporting/paper_values.csv`, with the .tex line of each) stand "
              "beside ours. `(outside CI)` marks a paper value outside our 95% bootstrap interval.", "",
              f"{len(rows)} cells in {len(build.parts)} parts; {n_scored} with a normalized score.", ""]
-    lines += _parts_section(build.parts, rows)
+    lines += _parts_section(build.parts, rows, build.superseded)
     lines += _plan_section(build.out / PLAN_FILE, rows)
     lines += _duplicates_section(build.duplicates)
     for table in build.tables:

@@ -175,6 +175,9 @@ def test_a_tiny_sweep_exports_its_cells_and_rebuilds(tmp_path):
     rows = read_part(data / "tiny.csv")
     assert {r.method for r in rows} >= {"gt", "random"} and all(r.policy_key and r.commit for r in rows)
     assert all(np.isfinite(r.raw_return) for r in rows)
+    import json
+
+    assert json.loads((data / "tiny.meta.json").read_text())["behaviour_data"] == {}  # no D4RL-level task
     built = runner.invoke(app, ["results", "build", "--data", str(data), "--out", str(tmp_path / "out")])
     assert built.exit_code == 0, built.output
     index = (tmp_path / "out" / "index.md").read_text()
@@ -352,3 +355,27 @@ def test_still_policy_return_normalizes_doing_nothing_against_the_committed_gt(t
     still = float(printed.split("return ")[1].split(" +-")[0])
     assert abs(still) < 5.0  # standing still earns about nothing on HalfCheetah
     assert f"normalized: {100.0 * (still + 310.0) / 305.0:.1f} (GT -5.00 over 2 seeds = 100" in printed
+
+
+def test_a_part_made_from_replaced_behaviour_levels_is_left_out_and_says_why(tmp_path):
+    """A part records the content tag of each D4RL-level task it used (export's behaviour_data);
+    once the shipped levels change, its rows leave the tables and the index names the change."""
+    import json
+    from dataclasses import replace
+
+    from opal_pipeline.data.behaviour_library import data_tags
+
+    current = data_tags(["hopper-medium"])["hopper-medium"]
+    for part, tag, raw in (("now", current, 100.0), ("before", "0123456789ab", 5.0)):
+        rows = [replace(row(m, s, raw if m == "gt" else raw / 2, task="hopper-medium"), part=part)
+                for m in ("gt", "random") for s in range(2)]
+        write_part(rows, tmp_path / "data", part)
+        (tmp_path / "data" / f"{part}.meta.json").write_text(json.dumps(
+            {"part": part, "status": "complete", "behaviour_data": {"hopper-medium": tag}}))
+    build = build_results(tmp_path / "data", tmp_path / "out")
+    assert set(build.superseded) == {"before"} and f"0123456789ab -> {current}" in build.superseded["before"]
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert "| before | superseded: made from behaviour levels since replaced (hopper-medium 0123456789ab" in index
+    assert "| before | superseded" in index and "0 (left out)" in index
+    assert not build.duplicates  # the replaced part's cells are not read at all
+    assert "100.0 [100.0, 100.0]" in index and "5.0 [" not in index
