@@ -236,6 +236,7 @@ def test_cli_train_behaviour_trains_in_the_store_then_builds(tmp_path, monkeypat
 
     tiny = behaviour.behaviour_params("hopper", 0, sac=SMALL, online=TINY_ONLINE)
     monkeypatch.setattr(behaviour, "behaviour_params", lambda env: tiny)
+    monkeypatch.setattr(lib, "SHIPPED", tmp_path / "nothing-shipped")  # hopper's expert is shipped now
     out = tmp_path / "expert.parquet"
     args = ["datasets", "build", "hopper-expert", "--out", str(out), "--steps", "200", "--train-behaviour",
             "--store", str(tmp_path / "store")]
@@ -306,29 +307,34 @@ def test_shipped_weights_load_and_return_in_their_band(env, level):
 
 
 def test_something_is_shipped_or_the_note_says_why():
-    """Hopper's medium level is shipped (issue 22); if it ever is removed this fails loudly."""
-    assert ("hopper", "medium") in SHIPPED
+    """Hopper's medium and expert levels are shipped (issue 22); if one is removed this fails loudly."""
+    assert {("hopper", "medium"), ("hopper", "expert")} <= set(SHIPPED)
 
 
+@pytest.mark.slow
 @pytest.mark.mujoco
 def test_behaviour_candidates_rolls_out_each_checkpoint_with_sampled_actions(tmp_path):
-    """scripts/behaviour_candidates.py on the committed hopper checkpoint folder: one row per
-    evaluation in the step range, the run's own deterministic mean beside the sampled one."""
+    """scripts/behaviour_candidates.py on a tiny run's checkpoint folder: one row per evaluation
+    in the step range, the run's own deterministic mean beside the sampled one."""
     import csv
     import importlib.util
 
     from opal_pipeline.rl.online import Progress
+    from opal_pipeline.stages import behaviour
 
     root = Path(__file__).resolve().parents[2]
+    params = behaviour.behaviour_params("hopper", 0, sac=SMALL, online=TINY_ONLINE)
+    folder = behaviour.checkpoint_folder(tmp_path / "store", params)
+    behaviour.make_run(params, folder).run()
     spec = importlib.util.spec_from_file_location("behaviour_candidates", root / "scripts" / "behaviour_candidates.py")
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    folder = next((root / "behaviour_runs" / "hopper").iterdir())
     out = tmp_path / "candidates.csv"
-    assert script.main(["hopper", str(folder), "--to-step", "10077", "--episodes", "2", "--out", str(out)]) == 0
+    evaluations = Progress.read(folder).evaluations[:2]  # evaluations land at episode ends, not on round steps
+    to_step = str(evaluations[-1].step)
+    assert script.main(["hopper", str(folder), "--to-step", to_step, "--episodes", "2", "--out", str(out)]) == 0
     rows = list(csv.DictReader(out.open()))
-    evaluations = [e for e in Progress.read(folder).evaluations if e.step <= 10077]
-    assert [int(r["step"]) for r in rows] == [e.step for e in evaluations] == [5021, 10077]
+    assert [int(r["step"]) for r in rows] == [e.step for e in evaluations] and len(rows) == 2
     assert [float(r["deterministic_mean"]) for r in rows] == [round(e.mean, 1) for e in evaluations]
     assert all(r["sampled_episodes"] == "2" and float(r["sampled_std"]) >= 0 for r in rows)
     with pytest.raises(SystemExit):

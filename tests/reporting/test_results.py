@@ -372,7 +372,10 @@ def test_a_part_made_from_replaced_behaviour_levels_is_left_out_and_says_why(tmp
         write_part(rows, tmp_path / "data", part)
         (tmp_path / "data" / f"{part}.meta.json").write_text(json.dumps(
             {"part": part, "status": "complete", "behaviour_data": {"hopper-medium": tag}}))
+    (tmp_path / "out" / "tables").mkdir(parents=True)
+    (tmp_path / "out" / "tables" / "table1_made_before.md").write_text("a table no row makes any more")
     build = build_results(tmp_path / "data", tmp_path / "out")
+    assert not (tmp_path / "out" / "tables" / "table1_made_before.md").exists()
     assert set(build.superseded) == {"before"} and f"0123456789ab -> {current}" in build.superseded["before"]
     index = (tmp_path / "out" / "index.md").read_text()
     assert "| before | superseded: made from behaviour levels since replaced (hopper-medium 0123456789ab" in index
