@@ -28,6 +28,7 @@ from typing import Any
 
 from opal_pipeline.data.d4rl_recipes import (
     EXPERT_WINDOW,
+    MEDIUM_BAND,
     SELECTION_EPISODES,
     LevelChoice,
     get_behaviour_env,
@@ -53,7 +54,8 @@ CHECK_EPISODES = 10
 +- 3 standard errors of a CHECK_EPISODES-episode mean."""
 SELECTION_RULE = (f"each candidate checkpoint measured by {SELECTION_EPISODES} sampled-action episodes; "
                   f"expert: the best of the last {EXPERT_WINDOW} checkpoints of a finished run; medium: the "
-                  f"first checkpoint within 25-45% of the expert return (stage behaviour v{VERSION})")
+                  f"first checkpoint within {100 * MEDIUM_BAND[0]:.0f}-{100 * MEDIUM_BAND[1]:.0f}% of the expert return "
+                  f"(stage behaviour v{VERSION})")
 """What provenance.json records as the rule the levels were chosen by."""
 LEVELS_FILE = "levels.json"
 REPLAY_FILE = "medium-replay.parquet"
@@ -165,8 +167,6 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     step, the mean and spread of the SELECTION_EPISODES sampled-action episodes it was chosen
     by (what its data look like) and the recorded band. Unfinished runs ship medium only
     (expert = published)."""
-    from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND
-
     folder = checkpoint_folder(store_root, params)
     progress = Progress.read(folder)
     if progress is None:
