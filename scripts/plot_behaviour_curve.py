@@ -20,7 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from opal_pipeline.data.behaviour_library import read_levels, read_provenance  # noqa: E402
+from opal_pipeline.data.behaviour_library import read_expert_return, read_levels, read_provenance  # noqa: E402
 from opal_pipeline.data.d4rl_recipes import MEDIUM_BAND, MEDIUM_FRACTION, PUBLISHED_1M_BAND, get_behaviour_env  # noqa: E402
 from opal_pipeline.reporting.results_data import cpu_model  # noqa: E402
 
@@ -29,12 +29,6 @@ from opal_pipeline.reporting.results_data import cpu_model  # noqa: E402
 def chosen_levels(progress_path: Path) -> dict[str, int]:
     """{level: checkpoint step} from the levels.json beside progress.json, if any."""
     return {name: int(level["step"]) for name, level in read_levels(progress_path.parent).items()}
-
-
-def expert_return(progress_path: Path, published: float) -> float:
-    """The expert return the levels.json beside progress.json cut its band from, else `published`."""
-    path = progress_path.parent / "levels.json"
-    return float(json.loads(path.read_text())["expert_return"]) if path.is_file() else published
 
 
 def machine_of(progress_path: Path) -> str:
@@ -53,7 +47,7 @@ def main(env: str, progress_path: str, out: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     ax.plot(steps, mean, marker="o", ms=3, label="SAC eval return (deterministic, 5 episodes)")
     ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
-    expert = expert_return(Path(progress_path), spec.published_expert)
+    expert = read_expert_return(Path(progress_path).parent) or spec.published_expert
     ax.axhline(MEDIUM_FRACTION * expert, color="C1", ls="--", label=f"medium threshold: 1/3 of {expert:.0f}")
     ax.axhspan(MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert, color="C1", alpha=0.08, label="medium band 25-45%")
     if env in PUBLISHED_1M_BAND:

@@ -58,11 +58,19 @@ def shipped_folder(task: str) -> Path:
 
 
 def read_levels(folder: Path) -> dict[str, dict[str, Any]]:
-    """{level: {step, mean_return, policy_file}} of a level folder; {} when it has none."""
+    """{level: {step, mean_return, policy_file, ...}} of a level folder; {} when it has none."""
+    return _levels_file(folder).get("levels", {})
+
+
+def read_expert_return(folder: Path) -> float | None:
+    """The expert return a level folder's medium band was cut from; None when it has no levels."""
+    value = _levels_file(folder).get("expert_return")
+    return None if value is None else float(value)
+
+
+def _levels_file(folder: Path) -> dict[str, Any]:
     path = Path(folder) / LEVELS_FILE
-    if not path.is_file():
-        return {}
-    return json.loads(path.read_text())["levels"]
+    return json.loads(path.read_text()) if path.is_file() else {}
 
 
 def read_provenance(folder: Path) -> dict[str, Any]:
