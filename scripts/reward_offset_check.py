@@ -8,7 +8,7 @@ every preference probability unchanged. With terminals (hopper falls) the consta
 harmless: a positive c pays c / (1 - gamma) for staying alive, a negative one pays for falling.
 This reads every policy cell of the workflow from the store and prints, per cell, what its AWR
 run was trained on (the rewards of its buffer, as given: mean / std and the share of positive
-steps) and the return it scored. With `--against`, the same cells under extra overrides (for
+steps, and how closely it follows the true reward step by step) and the return it scored. With `--against`, the same cells under extra overrides (for
 example `rl.normalize_reward=true`: the same rewards shifted to zero mean) are set beside it,
 paired by method and seed. Nothing is trained; cells not in the store are skipped.
 """
@@ -62,15 +62,22 @@ def cells(workflow: str, overrides: list[str], store: ArtifactStore) -> dict[tup
             rewards = reward_variant("zero", data, None)
         else:
             _, rewards = training_data(replace(policy, normalize_reward=False), data, learned)
-        std = float(rewards.std())
+        mean, std = float(rewards.mean()), float(rewards.std())
+        constant = std <= 1e-6 * max(1.0, abs(mean))  # a constant reward's float32 std is rounding, not spread
+        _, gt_rewards = training_data(replace(policy, reward_source="gt", normalize_reward=False), data, None)
         out[(cell.experiment.method, cell.experiment.seed)] = {
-            "mean_over_std": float(rewards.mean()) / std if std > 0 else float("nan"),
+            "mean_over_std": float("nan") if constant else mean / std,
+            "gt_correlation": float("nan") if constant else float(np.corrcoef(rewards, gt_rewards)[0, 1]),
             "positive": float(np.mean(rewards > 0)), "return": score, "learned": learned is not None}
     return out
 
 
 def offset_text(value: float) -> str:
     return "constant" if not np.isfinite(value) else f"{value:.2f}"
+
+
+def correlation_text(value: float) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.2f}"
 
 
 def main() -> None:
@@ -85,10 +92,12 @@ def main() -> None:
     base = cells(args.workflow, args.overrides, store)
     other = cells(args.workflow, args.overrides + args.against, store) if args.against else {}
     extra = [f"return with {', '.join(args.against)}"] if other else []
-    print("| " + " | ".join(["method", "seed", "buffer reward mean / std", "share of steps > 0", "return", *extra]) + " |")
-    print("|---" * (5 + len(extra)) + "|")
+    print("| " + " | ".join(["method", "seed", "buffer reward mean / std", "share of steps > 0",
+                                 "per-step correlation with GT", "return", *extra]) + " |")
+    print("|---" * (6 + len(extra)) + "|")
     for (method, seed), row in sorted(base.items()):
-        fields = [method, str(seed), offset_text(row["mean_over_std"]), f"{row['positive']:.2f}", f"{row['return']:.1f}"]
+        fields = [method, str(seed), offset_text(row["mean_over_std"]), f"{row['positive']:.2f}",
+                  correlation_text(row["gt_correlation"]), f"{row['return']:.1f}"]
         if other:
             paired = other.get((method, seed))
             fields.append("not run" if paired is None else f"{paired['return']:.1f}")
