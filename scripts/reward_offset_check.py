@@ -8,9 +8,9 @@ every preference probability unchanged. With terminals (hopper falls) the consta
 harmless: a positive c pays c / (1 - gamma) for staying alive, a negative one pays for falling.
 This reads every policy cell of the workflow from the store and prints, per cell, what its AWR
 run was trained on (the rewards of its buffer, as given: mean / std and the share of positive
-steps, and how closely it follows the true reward step by step) and the return it scored. With `--against`, the same cells under extra overrides (for
-example `rl.normalize_reward=true`: the same rewards shifted to zero mean) are set beside it,
-paired by method and seed. Nothing is trained; cells not in the store are skipped.
+steps, and how closely it follows the true reward step by step) and the return it scored.
+With `--against`, the same cells under extra overrides (for example `rl.normalize_reward=true`:
+the same rewards shifted to zero mean) are set beside it, paired by method and seed. Nothing is trained; cells not in the store are skipped.
 """
 
 from __future__ import annotations
@@ -72,12 +72,9 @@ def cells(workflow: str, overrides: list[str], store: ArtifactStore) -> dict[tup
     return out
 
 
-def offset_text(value: float) -> str:
-    return "constant" if not np.isfinite(value) else f"{value:.2f}"
-
-
-def correlation_text(value: float) -> str:
-    return "-" if not np.isfinite(value) else f"{value:.2f}"
+def number_text(value: float, undefined: str) -> str:
+    """`value` to two places, or `undefined` where a constant reward leaves it NaN."""
+    return undefined if not np.isfinite(value) else f"{value:.2f}"
 
 
 def main() -> None:
@@ -96,8 +93,8 @@ def main() -> None:
                                  "per-step correlation with GT", "return", *extra]) + " |")
     print("|---" * (6 + len(extra)) + "|")
     for (method, seed), row in sorted(base.items()):
-        fields = [method, str(seed), offset_text(row["mean_over_std"]), f"{row['positive']:.2f}",
-                  correlation_text(row["gt_correlation"]), f"{row['return']:.1f}"]
+        fields = [method, str(seed), number_text(row["mean_over_std"], "constant"), f"{row['positive']:.2f}",
+                  number_text(row["gt_correlation"], "-"), f"{row['return']:.1f}"]
         if other:
             paired = other.get((method, seed))
             fields.append("not run" if paired is None else f"{paired['return']:.1f}")
@@ -108,7 +105,7 @@ def main() -> None:
     for method in sorted({m for m, _ in base}):
         rows = [(seed, r) for (m, seed), r in sorted(base.items()) if m == method]
         offsets = [r["mean_over_std"] for _, r in rows if np.isfinite(r["mean_over_std"])]
-        fields = [method, str(len(rows)), offset_text(float(np.mean(offsets)) if offsets else float("nan")),
+        fields = [method, str(len(rows)), number_text(float(np.mean(offsets)) if offsets else float("nan"), "constant"),
                   f"{np.mean([r['return'] for _, r in rows]):.1f}"]
         if other:
             pairs = [(r["return"], other[(method, seed)]["return"]) for seed, r in rows if (method, seed) in other]
