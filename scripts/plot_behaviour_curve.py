@@ -49,7 +49,7 @@ def main(env: str, progress_path: str, out: str) -> None:
     ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
     expert = read_expert_return(Path(progress_path).parent) or spec.published_expert
     ax.axhline(MEDIUM_FRACTION * expert, color="C1", ls="--", label=f"medium threshold: 1/3 of {expert:.0f}")
-    ax.axhspan(MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert, color="C1", alpha=0.08, label="medium band 25-45%")
+    ax.axhspan(MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert, color="C1", alpha=0.08, label=f"medium band {100 * MEDIUM_BAND[0]:.0f}-{100 * MEDIUM_BAND[1]:.0f}%")
     if env in PUBLISHED_1M_BAND:
         low, high = PUBLISHED_1M_BAND[env]
         ax.axhspan(low, high, color="C2", alpha=0.08, label="published SAC within 1M steps (CleanRL to Tianshou)")

@@ -203,7 +203,7 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     rows, dropped = unique_cells([r for r in read_all(data) if r.part not in superseded])
     build = ResultsBuild(out, parts=parts, duplicates=dropped, superseded=superseded)
     (out / "tables").mkdir(parents=True, exist_ok=True)
-    stale = [*(out / "tables").glob("*.md"), *(out / "tables").glob("*.csv"), *(out / "tables").glob("*.html"),
+    stale = [*(p for p in (out / "tables").iterdir() if p.suffix in {".md", ".csv", ".html"}),
              *(out / "figures").glob("label_efficiency_*.png")]
     for path in stale:  # a table or curve no row makes any more (its part superseded) goes; the rest are rewritten
         path.unlink()
