@@ -38,6 +38,7 @@ PAPER_PRESET: dict[str, Any] = {
         "dropout": 0.5,
         "dropout_passes": 30,
         "dropout_mask": "per_pair",  # one mask per pass, shared by both snippets of a pair
+        "dropout_output": "relu",    # DropoutNet ends in F.relu (utils.py:477): rewards >= 0
         "initial_epochs": 5,
         "epochs_per_round": 1,
         "batch_size": 1,

@@ -15,6 +15,7 @@ from opal_pipeline.config.yaml_source import ConfigError
 
 POOL_LAYOUTS = ("random", "consecutive")
 DROPOUT_MASKS = ("per_state", "per_pair")
+DROPOUT_OUTPUTS = ("linear", "relu")
 RL_DEVICES = ("cpu", "auto", "cuda")
 
 
@@ -71,6 +72,8 @@ class RewardConfig:
     dropout_passes: int = doc_field(30, "stochastic forward passes per snippet at query time")
     dropout_mask: str = doc_field("per_state", "per_state: a fresh mask per state; per_pair (paper): one mask "
                                                "per pass shared by every state of both snippets of a pair")
+    dropout_output: str = doc_field("linear", "the dropout net's output: linear (any sign), or relu (paper: the authors' "
+                                              "DropoutNet, every reward >= 0); ensembles are linear either way")
     initial_pairs: int = doc_field(5, "random pairs labelled before the first active round")
     initial_epochs: int = doc_field(5, "training epochs on the initial pairs")
     rounds: int = doc_field(10, "active-learning rounds")
@@ -105,6 +108,7 @@ class RewardConfig:
         if not self.hidden_sizes or min(self.hidden_sizes) <= 0:
             raise ConfigError(f"{where.child('hidden_sizes').describe()}: expected positive layer sizes")
         _one_of(where.child("dropout_mask"), self.dropout_mask, DROPOUT_MASKS)
+        _one_of(where.child("dropout_output"), self.dropout_output, DROPOUT_OUTPUTS)
         if self.entropy_base <= 1.0:
             raise ConfigError(f"{where.child('entropy_base').describe()}: got {self.entropy_base}; expected > 1")
 

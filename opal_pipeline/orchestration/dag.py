@@ -174,8 +174,11 @@ def _reward_nodes(dag: Dag, sweep: SweepConfig, experiment: Experiment, dataset:
     method = QUERY_METHODS[experiment.method]
     pool = dag.add("query_pool", QueryPoolParams(**as_fields(s.queries), seed=seed), {"dataset": dataset}, 1,
                    f"{task}/seed{seed}")
-    params = RewardParams(**as_fields(s.reward), method=method.name, model=method.model,
+    schedule = as_fields(s.reward)
+    output = schedule.pop("dropout_output")
+    params = RewardParams(**schedule, method=method.name, model=method.model,
                           acquisition=method.acquisition, seed=seed, **labels_source_params(sweep),
+                          dropout_output=output if method.model == "dropout" and output != "linear" else None,
                           dropout_sampler=2 if method.model == "dropout" else None)
     label = f"{task}/{method.name}/seed{seed}"
     reward = dag.add("reward", params, {"dataset": dataset, "pool": pool}, s.reward.threads, label)

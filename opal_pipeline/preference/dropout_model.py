@@ -6,9 +6,18 @@ the masked last layer is repeated for each of the `passes` stochastic samples.
 Two mask layouts (`mask_mode`):
 - ``per_state``: a fresh mask for every state (and pass), in training and at query time;
 - ``per_pair`` (the authors' ``DropoutNet.cum_return``): one mask per pass, shared by every
-  state of both snippets of a pair; training draws one mask per labelled pair. Since the
-  head is linear, a snippet's return under mask m is ``(sum_t h_t) . (w * m) / (1 - p) + L b``,
-  so fresh per-pair masks cost one (P, passes, H) mask tensor, not a forward pass per pair.
+  state of both snippets of a pair; training draws one mask per labelled pair. With a
+  linear head a snippet's return under mask m is ``(sum_t h_t) . (w * m) / (1 - p) + L b``,
+  so fresh per-pair masks cost one (P, passes, H) mask tensor, not a forward pass per pair;
+  with a ReLU head each state's masked reward is ``relu(h_t . (w * m) / (1 - p) + b)``, one
+  (L, H) x (H, passes) product per snippet, still no second pass through the trunk.
+
+Two heads (`output`):
+- ``linear``: r(s) = w . h(s) + b, any sign;
+- ``relu`` (the authors' ``DropoutNet``, ``utils.py:477``): r(s) = relu(w . h(s) + b) >= 0.
+  On data whose episodes end at a fall a non-negative reward is a premium on staying alive,
+  which Bradley-Terry's free offset otherwise leaves to chance
+  (docs/results/analysis/hopper-medium-reward-offset.md).
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from opal_pipeline.preference.layers import linear_init
 from opal_pipeline.store.keys import derive_seed
 
 MASK_MODES = ("per_state", "per_pair")
+OUTPUTS = ("linear", "relu")
 
 
 def _seeded_linear(fan_in: int, fan_out: int, generator: torch.Generator) -> nn.Linear:
@@ -44,10 +54,13 @@ class DropoutRewardNet(nn.Module):
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], dropout: float, passes: int, seed: int,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
-                 chunk_states: int = 4096, mask_mode: str = "per_state"):
+                 chunk_states: int = 4096, mask_mode: str = "per_state", output: str = "linear"):
         super().__init__()
         if mask_mode not in MASK_MODES:
             raise ValueError(f"unknown dropout mask mode {mask_mode!r}; expected one of {MASK_MODES}")
+        if output not in OUTPUTS:
+            raise ValueError(f"unknown dropout output {output!r}; expected one of {OUTPUTS}")
+        self.output = output
         self.n_samples = passes
         self.p = dropout
         self.mask_mode = mask_mode
@@ -64,6 +77,10 @@ class DropoutRewardNet(nn.Module):
     def _features(self, x: torch.Tensor) -> torch.Tensor:
         return self.trunk((x - self.obs_mean) / self.obs_std)
 
+    def _activate(self, head_out: torch.Tensor) -> torch.Tensor:
+        """The head's output activation, elementwise: identity (linear) or relu."""
+        return torch.relu(head_out) if self.output == "relu" else head_out
+
     def member_rewards(self, states: torch.Tensor) -> torch.Tensor:
         """states (1, B, L, D) -> (1, B, L), with gradient. per_state: a fresh dropout mask per
         state; per_pair: rows (2i, 2i+1) are the two snippets of pair i and share one mask."""
@@ -75,7 +92,7 @@ class DropoutRewardNet(nn.Module):
         else:
             keep = torch.rand(h.shape, generator=self.train_generator) >= self.p
         h = h * keep / (1.0 - self.p)
-        return self.head(h).squeeze(-1)
+        return self._activate(self.head(h).squeeze(-1))
 
     @torch.no_grad()
     def predict_rewards(self, states: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -86,7 +103,7 @@ class DropoutRewardNet(nn.Module):
         for chunk in states.split(self.chunk_states):
             hw = self._features(chunk) * w / (1.0 - self.p)  # (n, H)
             keep = self._keep_masks(chunk.shape[0], hw.shape[1], generator)
-            out.append(torch.bmm(keep.to(hw.dtype), hw.unsqueeze(-1)).squeeze(-1) + self.head.bias)
+            out.append(self._activate(torch.bmm(keep.to(hw.dtype), hw.unsqueeze(-1)).squeeze(-1) + self.head.bias))
         return torch.cat(out)
 
     def _keep_masks(self, n: int, width: int, generator: torch.Generator) -> torch.Tensor:
@@ -109,8 +126,10 @@ class DropoutRewardNet(nn.Module):
 
     @torch.no_grad()
     def mean_reward(self, states: torch.Tensor) -> torch.Tensor:
-        """(n,) the dropout network's expectation: no mask, as at test time."""
-        return torch.cat([self.head(self._features(c)).squeeze(-1) for c in states.split(self.chunk_states)])
+        """(n,) the mask-free network, as at test time: the dropout posterior's mean under
+        inverted scaling for a linear head; for a ReLU head, relu of that mean."""
+        return torch.cat([self._activate(self.head(self._features(c)).squeeze(-1))
+                          for c in states.split(self.chunk_states)])
 
     @torch.no_grad()
     def predict_pair_returns(self, snippets: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
@@ -124,8 +143,24 @@ class DropoutRewardNet(nn.Module):
             return returns[left], returns[right]
         s, length, d = snippets.shape
         features = torch.cat([self._features(c) for c in snippets.reshape(s * length, d).split(self.chunk_states)])
+        keep = self._keep_masks(len(left), features.shape[1], generator).to(features.dtype)  # (P, passes, H)
+        if self.output == "relu":
+            return self._relu_pair_returns(features.reshape(s, length, -1), left, right, keep)
         summed = features.reshape(s, length, -1).sum(1) * self.head.weight.reshape(-1) / (1.0 - self.p)  # (S, H)
-        keep = self._keep_masks(len(left), summed.shape[1], generator).to(summed.dtype)  # (P, passes, H)
         bias = length * self.head.bias
         return (torch.bmm(keep, summed[left].unsqueeze(-1)).squeeze(-1) + bias,
                 torch.bmm(keep, summed[right].unsqueeze(-1)).squeeze(-1) + bias)
+
+    def _relu_pair_returns(self, features: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
+                           keep: torch.Tensor, pairs_per_chunk: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
+        """(P, passes) returns of both snippets when the head is a ReLU: features (S, L, H),
+        keep (P, passes, H); pass k of pair i weights every state of both snippets by
+        keep[i, k] * w / (1 - p), then relu per state, then the sum over the snippet."""
+        masked_w = keep * self.head.weight.reshape(1, 1, -1) / (1.0 - self.p)  # (P, passes, H)
+        out_left, out_right = [], []
+        for start in range(0, len(left), pairs_per_chunk):
+            w = masked_w[start:start + pairs_per_chunk].transpose(1, 2)  # (c, H, passes)
+            for rows, out in ((left, out_left), (right, out_right)):
+                per_state = torch.bmm(features[rows[start:start + pairs_per_chunk]], w) + self.head.bias
+                out.append(torch.relu(per_state).sum(1))  # (c, L, passes) -> (c, passes)
+        return torch.cat(out_left), torch.cat(out_right)

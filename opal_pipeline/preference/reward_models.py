@@ -150,11 +150,12 @@ class EnsembleRewardNet(nn.Module):
 
 def make_reward_model(kind: str, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, dropout: float,
                       dropout_passes: int, seed: int, obs_mean: torch.Tensor, obs_std: torch.Tensor,
-                      dropout_mask: str = "per_state") -> RewardModel:
-    """The reward model a query method names: `ensemble` (M members) or `dropout` (1 net, MC passes)."""
+                      dropout_mask: str = "per_state", dropout_output: str = "linear") -> RewardModel:
+    """The reward model a query method names: `ensemble` (M members) or `dropout` (1 net, MC passes;
+    `dropout_output` its head, linear or relu)."""
     if kind == "ensemble":
         return EnsembleRewardNet(obs_dim, hidden_sizes, members, seed, obs_mean, obs_std)
     if kind == "dropout":
         return DropoutRewardNet(obs_dim, hidden_sizes, dropout, dropout_passes, seed, obs_mean, obs_std,
-                                mask_mode=dropout_mask)
+                                mask_mode=dropout_mask, output=dropout_output)
     raise ValueError(f"unknown reward model '{kind}'; expected one of ['ensemble', 'dropout']")

@@ -23,6 +23,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from opal_pipeline.preference.methods import QUERY_METHODS
 from opal_pipeline.reporting.collect import CellResult, SweepResults
 from opal_pipeline.store.atomic import write_text_atomic
 from opal_pipeline.store.provenance import commit_label
@@ -55,9 +56,15 @@ class ResultRow:
     dataset_key: str
     commit: str
     cpu: str
+    dropout_output: str = ""
+    """A dropout method's reward head, "linear" or "relu"; empty for every other method. Files
+    exported before the column existed (session 15) read as "linear" for dropout methods: every
+    dropout head was linear then."""
 
 
 COLUMNS = tuple(f.name for f in fields(ResultRow))
+LEGACY_COLUMNS = ("dropout_output",)
+"""Columns a file exported before they existed may lack (`_legacy_value` fills them)."""
 _INT_FIELDS = {"seed", "queries", "dataset_steps", "rl_updates"}
 _FLOAT_FIELDS = {"raw_return", "random_return", "heldout_accuracy_5", "heldout_accuracy_10",
                  "heldout_accuracy_last"}
@@ -136,6 +143,16 @@ def _accuracy_at(cell: CellResult, round_index: int | None) -> float:
     return float(points[max(points)] if round_index is None else points.get(round_index, float("nan")))
 
 
+def is_dropout(method: str) -> bool:
+    """Whether `method` learns its reward with the MC-dropout network."""
+    known = QUERY_METHODS.get(method)
+    return known is not None and known.model == "dropout"
+
+
+def _dropout_output(cell: CellResult) -> str:
+    return cell.experiment.settings.reward.dropout_output if is_dropout(cell.experiment.method) else ""
+
+
 def _queries(cell: CellResult) -> int:
     """Labels behind the cell's reward: initial pairs plus queries of the rounds it used."""
     if cell.rounds is None:
@@ -169,7 +186,7 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             protocol=str(getattr(results.sweep, "protocol", "opal")),
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),
             dataset_key=cell.cell.nodes.get("dataset", ""), commit=commit or made_at(cell, commit_label()),
-            cpu=cpu))
+            cpu=cpu, dropout_output=_dropout_output(cell)))
     return rows
 
 
@@ -199,10 +216,18 @@ def write_part(rows: list[ResultRow], folder: Path | str, part: str) -> Path:
     return target
 
 
+def _legacy_value(name: str, record: dict[str, str]) -> str:
+    """The value of legacy column `name` in a row exported before it existed."""
+    assert name == "dropout_output"
+    return "linear" if is_dropout(record.get("method", "")) else ""
+
+
 def _parse(path: Path, line: int, record: dict[str, str]) -> ResultRow:
     values: dict[str, Any] = {}
     for name in COLUMNS:
         text = record.get(name)
+        if text is None and name in LEGACY_COLUMNS:
+            text = _legacy_value(name, record)
         if text is None:
             raise ResultsDataError(f"{path}:{line}: field '{name}' is missing; expected columns {', '.join(COLUMNS)}")
         try:
@@ -217,7 +242,7 @@ def read_part(path: Path | str) -> list[ResultRow]:
     path = Path(path)
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
-        missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
+        missing = [c for c in COLUMNS if c not in (reader.fieldnames or []) and c not in LEGACY_COLUMNS]
         if missing:
             raise ResultsDataError(f"{path}:1: header lacks {', '.join(missing)}; expected {', '.join(COLUMNS)}")
         return [_parse(path, i, record) for i, record in enumerate(reader, start=2)]
@@ -228,17 +253,30 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
     in part order that has a policy's return (a reward-only row of an `--until reward` part
     gives way to a later part's trained cell; failing that, the first). Two parts of one table
     may both train a cell (the sweep adds the `gt` baseline to every part that normalizes by
-    it); counting it twice would narrow its interval."""
+    it); counting it twice would narrow its interval.
+
+    Protocol paper's dropout cells: where any seed of a (variant, task, method, algorithm,
+    round) has the authors' ReLU head, its linear-head rows (exported before the head was the
+    protocol's) are dropped, every seed of them: one mean never mixes the two heads."""
+    with_relu = {_head_group(r) for r in rows if r.protocol == "paper" and r.dropout_output == "relu"}
+    superseded_head = [r.protocol == "paper" and r.dropout_output == "linear" and _head_group(r) in with_relu
+                       for r in rows]
     cells = [(r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round) for r in rows]
     chosen: dict[tuple[str, ...], ResultRow] = {}
-    for cell, r in zip(cells, rows):
+    for cell, r, old_head in zip(cells, rows, superseded_head):
+        if old_head:
+            continue
         held = chosen.get(cell)
         if held is None or (not math.isfinite(held.raw_return) and math.isfinite(r.raw_return)):
             chosen[cell] = r
     kept, dropped = [], []
     for cell, r in zip(cells, rows):
-        (kept if chosen[cell] is r else dropped).append(r)
+        (kept if chosen.get(cell) is r else dropped).append(r)
     return kept, dropped
+
+
+def _head_group(r: ResultRow) -> tuple[str, ...]:
+    return (r.variant, r.task, r.method, r.algorithm, r.round)
 
 
 def read_all(folder: Path | str) -> list[ResultRow]:

@@ -29,6 +29,19 @@ from opal_pipeline.reporting.tables import Table
 PAPER_VALUES = Path(__file__).with_name("paper_values.csv")
 QUERY_METHODS = ("random", "ensemble-disagreement", "ensemble-infogain", "dropout-disagreement", "dropout-infogain")
 BOOTSTRAP_RESAMPLES = 10_000
+LINEAR_HEAD = "linear head"
+LINEAR_HEAD_NOTE = ("linear head: a protocol-paper dropout reward learned with a linear output layer (every dropout "
+                    "cell exported before session 15); the authors' DropoutNet, and protocol paper since, end in a "
+                    "ReLU (docs/protocol.md), so these cells are not yet at the paper's protocol.")
+
+
+def linear_head(cells: list[ResultRow]) -> bool:
+    """Whether any of `cells` is a protocol-paper dropout reward with the linear head."""
+    return any(c.protocol == "paper" and c.dropout_output == "linear" for c in cells)
+
+
+def _head_mark(text: str, cells: list[ResultRow]) -> str:
+    return f"{text} · {LINEAR_HEAD}" if linear_head(cells) else text
 
 
 @dataclass(frozen=True)
@@ -157,12 +170,14 @@ def table2(rows: list[ResultRow]) -> list[Table]:
         for task, cells in group.tasks:
             row = [task, _seeds([c for c in cells if c.method in methods])]
             for method in methods:
-                interval = bootstrap_interval([scores[c] for c in cells if c.method == method])
+                of_method = [c for c in cells if c.method == method]
+                interval = bootstrap_interval([scores[c] for c in of_method])
                 value = paper.get(("table2", algorithm, task, method))
-                row.append(_paper_note(interval, value, 1))
+                row.append(_head_mark(_paper_note(interval, value, 1), of_method))
                 table.csv_rows.append([task, method, interval.mean, interval.low, interval.high, interval.n,
                                        "" if value is None else value])
             table.rows.append(row)
+        table.note = LINEAR_HEAD_NOTE if linear_head([c for _, cells in group.tasks for c in cells]) else ""
         tables.append(table)
     return tables
 
@@ -184,11 +199,13 @@ def table2_raw_returns(rows: list[ResultRow]) -> list[Table]:
             row = [task, _seeds([c for c in cells if c.method in methods])]
             random_return = cells[0].random_return  # one number per task, not a mean over seeds
             gt, *learned = [bootstrap_interval([c.raw_return for c in cells if c.method == m]) for m in ("gt", *methods)]
-            row += [gt.text(1), f"{random_return:.1f}", *(interval.text(1) for interval in learned)]
+            row += [gt.text(1), f"{random_return:.1f}",
+                    *(_head_mark(i.text(1), [c for c in cells if c.method == m]) for m, i in zip(methods, learned))]
             table.csv_rows.append([task, "gt", gt.mean, gt.low, gt.high, gt.n])
             table.csv_rows.append([task, "random policy", random_return, random_return, random_return, 1])
             table.csv_rows += [[task, m, i.mean, i.low, i.high, i.n] for m, i in zip(methods, learned, strict=True)]
             table.rows.append(row)
+        table.note = LINEAR_HEAD_NOTE if linear_head([c for _, cells in group.tasks for c in cells]) else ""
         tables.append(table)
     return tables
 
@@ -271,10 +288,12 @@ def table3(rows: list[ResultRow]) -> Table | None:
         for column, attribute in ((5, "heldout_accuracy_5"), (10, "heldout_accuracy_10")):
             row = [label, task, str(column)]
             for method in methods:
-                values = [getattr(c, attribute) for (m, _), c in sorted(longest.items()) if m == method]
-                interval = bootstrap_interval(values)
-                row.append(_paper_note(interval, paper.get(("table3", "any", task, f"{method}@{column}")), 3))
+                models = [c for (m, _), c in sorted(longest.items()) if m == method]
+                interval = bootstrap_interval([getattr(c, attribute) for c in models])
+                row.append(_head_mark(_paper_note(interval, paper.get(("table3", "any", task, f"{method}@{column}")),
+                                                  3), models))
             table.rows.append(row)
+    table.note = LINEAR_HEAD_NOTE if linear_head(last) else ""
     return table
 
 

@@ -51,6 +51,9 @@ class RewardParams(RewardConfig, StageParams):
     learn_from: list[str] | None = keyed_when_set()
     instruction: str | None = keyed_when_set()
     labels: dict[str, Any] | None = keyed_when_set()
+    dropout_output: str | None = keyed_when_set()
+    """A dropout model's head when it is not linear ("relu"); None (linear, and every ensemble)
+    keeps the keys of rewards learned before the setting existed."""
     dropout_sampler: int | None = keyed_when_set()
     """2 for dropout models: their query-time mask sampler changed (16-bit masks), so dropout
     rewards cached with the old sampler are recomputed; ensemble keys are kept."""
@@ -75,7 +78,7 @@ def build_model(spec: dict[str, Any]) -> torch.nn.Module:
     zeros = torch.zeros(spec["obs_dim"])
     return make_reward_model(spec["kind"], spec["obs_dim"], tuple(spec["hidden_sizes"]), spec["ensemble_size"],
                              spec["dropout"], spec["dropout_passes"], spec["seed"], zeros, zeros + 1,
-                             spec.get("dropout_mask", "per_state"))
+                             spec.get("dropout_mask", "per_state"), spec.get("dropout_output", "linear"))
 
 
 def round_file(round_index: int) -> str:
@@ -124,10 +127,11 @@ def run(ctx: StageContext) -> StageOutput:
     snippets = states[snippet_rows(train_pool.snippet_starts, train_pool.length)]  # (S, L, D)
     spec = {"kind": p.model, "obs_dim": data.obs_dim, "hidden_sizes": list(schedule.hidden_sizes),
             "ensemble_size": schedule.ensemble_size, "dropout": schedule.dropout,
-            "dropout_passes": schedule.dropout_passes, "dropout_mask": schedule.dropout_mask, "seed": ctx.seed}
+            "dropout_passes": schedule.dropout_passes, "dropout_mask": schedule.dropout_mask, "seed": ctx.seed,
+            "dropout_output": p.dropout_output or "linear"}
     model = make_reward_model(spec["kind"], data.obs_dim, tuple(schedule.hidden_sizes), schedule.ensemble_size,
                               schedule.dropout, schedule.dropout_passes, ctx.seed,
-                              states.mean(0), states.std(0), schedule.dropout_mask)
+                              states.mean(0), states.std(0), schedule.dropout_mask, spec["dropout_output"])
     if labeler is None:
         labeler = ctx.labeler_for(dataset_path, p) if ctx.labeler_for else OracleLabeler(
             data.gt_rewards, OracleNoise(**p.oracle) if p.oracle else None)

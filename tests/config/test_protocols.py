@@ -47,6 +47,7 @@ def test_paper_preset_resolves_the_authors_values(tmp_path):
     assert r["rationality"] == 10.0 and r["entropy_base"] == 2.0 and r["learning_rate"] == 5e-05
     assert r["fresh_optimizer"] and r["member_initial_pairs"] and not r["remove_queried"]
     assert r["dropout_mask"] == "per_pair" and r["dropout_passes"] == 30 and r["dropout"] == 0.5
+    assert r["dropout_output"] == "relu"
     assert (r["initial_pairs"], r["queries_per_round"]) == (5, 1)  # the maze schedule of section 5
     q = s["queries"]
     assert (q["pool_fraction"], q["pool_layout"], q["pool_snippets"], q["pool_pairs"]) == (0.1, "consecutive", 2000, 10000)

@@ -71,6 +71,44 @@ def test_dropout_mask_is_shared_by_every_state_of_both_snippets_of_a_pair():
     assert not torch.equal(got_left[0], got_left[1])  # and each pair draws its own masks (as the authors)
 
 
+def test_relu_head_pair_returns_replay_the_authors_masked_forward():
+    states, pool, snippets, _ = _tiny_case()
+    net = DropoutRewardNet(3, (8, 6), 0.5, 7, seed=3, mask_mode="per_pair", output="relu")
+    with torch.no_grad():
+        net.head.bias.fill_(-0.05)  # some states below zero before the relu, some above
+    left, right = torch.arange(0, 12), torch.arange(12, 24)
+    got_left, got_right = net._relu_pair_returns(  # chunks of 5 pairs: the chunk seams are covered
+        torch.stack([net._features(s) for s in snippets]), left, right,
+        net._keep_masks(12, 6, torch.Generator().manual_seed(5)).float(), pairs_per_chunk=5)
+    assert torch.equal(torch.stack(net.predict_pair_returns(snippets, left, right, torch.Generator().manual_seed(5))),
+                       torch.stack((got_left, got_right)))
+    masks = net._keep_masks(12, 6, torch.Generator().manual_seed(5)).float()
+    clipped = 0
+    with torch.no_grad():
+        for i, (a, b) in enumerate(zip(left.tolist(), right.tolist())):
+            for k in range(7):
+                pre = lambda s: (net._features(s) * masks[i, k] / 0.5 @ net.head.weight.T).squeeze(-1) + net.head.bias
+                clipped += int((pre(snippets[a]) < 0).sum())
+                assert got_left[i, k] == pytest.approx(float(torch.relu(pre(snippets[a])).sum()), rel=1e-5, abs=1e-6)
+                assert got_right[i, k] == pytest.approx(float(torch.relu(pre(snippets[b])).sum()), rel=1e-5, abs=1e-6)
+    assert clipped > 0  # the relu did clip: a linear sum would differ
+
+
+def test_relu_head_rewards_are_never_negative_and_linear_ones_can_be():
+    states = torch.randn(200, 3, generator=torch.Generator().manual_seed(0))
+    relu = DropoutRewardNet(3, (8, 6), 0.5, 5, seed=1, output="relu")
+    linear = DropoutRewardNet(3, (8, 6), 0.5, 5, seed=1)
+    for net in (relu, linear):
+        with torch.no_grad():
+            net.head.bias.fill_(-0.05)
+    assert linear.mean_reward(states).min() < 0 and linear.predict_rewards(states).min() < 0
+    assert relu.mean_reward(states).min() == 0 and relu.predict_rewards(states).min() == 0
+    assert relu.member_rewards(states.reshape(1, 20, 10, 3)).min() == 0
+    torch.testing.assert_close(relu.mean_reward(states), linear.mean_reward(states).clamp_min(0))
+    with pytest.raises(ValueError, match="unknown dropout output 'tanh'"):
+        DropoutRewardNet(3, (8,), 0.5, 5, seed=1, output="tanh")
+
+
 def test_training_masks_are_shared_by_both_snippets_of_a_pair():
     net = DropoutRewardNet(3, (8, 6), 0.5, 4, seed=0, mask_mode="per_pair")
     one_state = torch.randn(3)

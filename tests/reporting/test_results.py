@@ -382,3 +382,31 @@ def test_a_part_made_from_replaced_behaviour_levels_is_left_out_and_says_why(tmp
     assert "| before | superseded" in index and "0 (left out)" in index
     assert not build.duplicates  # the replaced part's cells are not read at all
     assert "100.0 [100.0, 100.0]" in index and "5.0 [" not in index
+
+
+def test_a_file_from_before_the_head_column_reads_its_dropout_rows_as_linear(tmp_path):
+    path = write_part([row("dropout-infogain", 0, 50.0), row("random", 0, 40.0)], tmp_path, "old")
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(line.rsplit(",", 1)[0] for line in lines) + "\n")  # drop the last column
+    assert "dropout_output" not in path.read_text()
+    assert [r.dropout_output for r in read_part(path)] == ["linear", ""]
+
+
+def test_the_authors_relu_head_replaces_every_linear_seed_of_its_cell_and_is_not_marked():
+    from dataclasses import replace
+
+    from opal_pipeline.reporting.results_data import unique_cells
+
+    gt = [row("gt", s, 100.0) for s in range(3)]
+    linear = [replace(row("dropout-disagreement", s, 50.0 + s), part="a", dropout_output="linear") for s in range(3)]
+    relu = [replace(row("dropout-disagreement", s, 80.0 + s), part="b", dropout_output="relu") for s in range(2)]
+    other = [replace(row("dropout-infogain", s, 30.0), part="a", dropout_output="linear") for s in range(3)]
+    kept, dropped = unique_cells(gt + linear + relu + other)
+    assert sorted(dropped, key=lambda r: r.seed) == linear  # seed 2 too: no mean mixes two heads
+    (table,) = table2(kept)
+    text = dict(zip(table.header, table.rows[0]))
+    assert "linear head" not in text["dropout-disagreement"] and text["dropout-disagreement"].startswith("78.3 [77.8, 78.9]")
+    assert text["dropout-infogain"].endswith("· linear head") and table.note.startswith("linear head:")
+    (raw,) = table2_raw_returns(kept)
+    assert dict(zip(raw.header, raw.rows[0]))["dropout-infogain"].endswith("· linear head")
+    assert table2(kept[:-3])[0].note == ""  # relu only: no note

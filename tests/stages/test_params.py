@@ -85,3 +85,18 @@ def test_a_stage_refuses_another_stages_params(tiny_workflow):
     params, inputs = sample_nodes(tiny_workflow)["relabel"]
     with pytest.raises(TypeError, match="stage 'policy' takes PolicyParams, got RelabelParams"):
         node_key("policy", params, inputs)
+
+
+def test_a_relu_dropout_head_rekeys_dropout_rewards_only(tiny_workflow):
+    def reward_keys(*settings):
+        dag = build_dag(load_sweep(tiny_workflow, ["methods=[random,dropout-disagreement]", "baselines=[]",
+                                                   *settings]))
+        return {n.params.method: (key, n.params) for key, n in dag.nodes.items() if n.stage == "reward"}
+
+    linear, relu = reward_keys(), reward_keys("reward.dropout_output=relu")
+    assert linear["random"][0] == relu["random"][0]  # an ensemble has no dropout head: its key stays
+    assert relu["random"][1].dropout_output is None
+    assert linear["dropout-disagreement"][0] != relu["dropout-disagreement"][0]
+    assert linear["dropout-disagreement"][1].dropout_output is None  # linear: the keys of older rewards
+    assert relu["dropout-disagreement"][1].key_fields()["dropout_output"] == "relu"
+    assert reward_keys("reward.dropout_output=linear") == linear
