@@ -195,6 +195,45 @@ def dropout_masks(report: Report, quick: bool) -> None:
                f"{t['float_masks']:.2f} s with one torch.rand per mask element as before)")
 
 
+def _authors_pair_returns(model, snippets: torch.Tensor, left: np.ndarray, right: np.ndarray,
+                          generator: torch.Generator) -> torch.Tensor:
+    """The authors' query-time dropout scoring (`utils.py:239-267`, `DropoutNet.cum_return`): for
+    each pair and pass, one mask and a full forward of both snippets through the whole net."""
+    out = torch.empty(len(left), 2, model.n_samples)
+    with torch.no_grad():
+        for i, (a, b) in enumerate(zip(left, right)):
+            for k in range(model.n_samples):
+                keep = (torch.rand(model.head.in_features, generator=generator) >= model.p).float() / (1 - model.p)
+                for side, rows in enumerate((snippets[a], snippets[b])):
+                    out[i, side, k] = model._activate(model.head(model._features(rows) * keep).squeeze(-1)).sum()
+    return out
+
+
+def dropout_relu_head(report: Report, quick: bool) -> None:
+    """The authors' ReLU dropout head, per-pair masks (protocol paper), 1 thread: opal-pipe's
+    trunk-once scoring against the authors' forward per pair and pass, and against the linear head."""
+    n_snip, n_pairs = (200, 1000) if quick else (2000, 10000)
+    snippets, left, right = _pool(n_snip, n_pairs)
+    authors_pairs = 4 if quick else 20  # linear in pairs: a slice prices it
+    zeros = torch.zeros(OBS_DIM)
+    heads = {out: make_reward_model("dropout", OBS_DIM, HIDDEN, 1, 0.5, 30, 0, zeros, zeros + 1, "per_pair", out)
+             for out in ("linear", "relu")}
+    lt, rt = torch.from_numpy(left), torch.from_numpy(right)
+    t = interleaved({
+        **{out: (lambda m=m: m.predict_pair_returns(snippets, lt, rt, torch.Generator().manual_seed(0)))
+           for out, m in heads.items()},
+        "authors": lambda: _authors_pair_returns(heads["relu"], snippets, left[:authors_pairs], right[:authors_pairs],
+                                                 torch.Generator().manual_seed(0)),
+    }, 2 if quick else 3)
+    per_pair_ours, per_pair_authors = t["relu"] / n_pairs, t["authors"] / authors_pairs
+    report.add("scoring.dropout.relu_head_vs_authors_forward", per_pair_authors / per_pair_ours,
+               f"(ReLU head, per-pair masks, 30 passes, 1 thread: {t['relu']:.2f} s for {n_pairs} pairs / "
+               f"{n_snip} snippets, the authors' forward per pair and pass {per_pair_authors * 1e3:.1f} ms/pair)")
+    report.add("scoring.dropout.relu_head_vs_linear_head", t["linear"] / t["relu"],
+               f"(the same pool: linear head {t['linear']:.2f} s, ReLU head {t['relu']:.2f} s; below 1: the ReLU "
+               f"head costs more)")
+
+
 def _ensemble_rewards_batched(model: EnsembleRewardNet, states: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
     """The ensemble inference as it was before per-member GEMMs: one baddbmm per layer over
     all members (the first layer one GEMM against all members side by side), 4096-state chunks."""
@@ -256,5 +295,6 @@ def run(report: Report, quick: bool) -> None:
     training(report, quick)
     scoring(report, quick)
     dropout_masks(report, quick)
+    dropout_relu_head(report, quick)
     ensemble_gemm_paths(report, quick)
     scaling(report, quick)

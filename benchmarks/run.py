@@ -61,6 +61,8 @@ FLOORS: dict[str, float] = {
     "eval.halfcheetah-random.lockstep_vs_sync_vector": 0.5,
     "data.parquet_read_vs_npz": 0.03,
     "scoring.dropout.int16_masks_vs_float_masks": 0.85,
+    "scoring.dropout.relu_head_vs_authors_forward": 150.0,  # measured 350 (quick, beside a sweep, session 15)
+    "scoring.dropout.relu_head_vs_linear_head": 0.4,  # measured 0.82: the ReLU head's extra (L, H) x (H, passes)
     "reward.forward_per_member_vs_batched.t1": 0.85,  # measured 1.35: guards the change itself
     "reward.forward_per_member_vs_batched.t2": 0.85,  # measured 1.59  # measured 1.25-1.31: guards the change itself
     "sweep.stage_share_serial": 0.3,  # measured 0.61 in --quick since session 3 (was ~0.85): see benchmarks/README (g)
