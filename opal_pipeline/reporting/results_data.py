@@ -257,7 +257,9 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
 
     Protocol paper's dropout cells: where any seed of a (variant, task, method, algorithm,
     round) has the authors' ReLU head, its linear-head rows (exported before the head was the
-    protocol's) are dropped, every seed of them: one mean never mixes the two heads."""
+    protocol's) are dropped, every seed of them: one mean never mixes the two heads. A
+    reward-only ReLU part so drops trained linear cells from Table 2 too: they are not at the
+    protocol, and the cell reads `missing` until ReLU policies are exported."""
     with_relu = {_head_group(r) for r in rows if r.protocol == "paper" and r.dropout_output == "relu"}
     superseded_head = [r.protocol == "paper" and r.dropout_output == "linear" and _head_group(r) in with_relu
                        for r in rows]
