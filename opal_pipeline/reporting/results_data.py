@@ -19,6 +19,7 @@ import io
 import math
 import os
 import platform
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -63,8 +64,6 @@ class ResultRow:
 
 
 COLUMNS = tuple(f.name for f in fields(ResultRow))
-LEGACY_COLUMNS = ("dropout_output",)
-"""Columns a file exported before they existed may lack (`_legacy_value` fills them)."""
 _INT_FIELDS = {"seed", "queries", "dataset_steps", "rl_updates"}
 _FLOAT_FIELDS = {"raw_return", "random_return", "heldout_accuracy_5", "heldout_accuracy_10",
                  "heldout_accuracy_last"}
@@ -216,10 +215,10 @@ def write_part(rows: list[ResultRow], folder: Path | str, part: str) -> Path:
     return target
 
 
-def _legacy_value(name: str, record: dict[str, str]) -> str:
-    """The value of legacy column `name` in a row exported before it existed."""
-    assert name == "dropout_output"
-    return "linear" if is_dropout(record.get("method", "")) else ""
+LEGACY_COLUMNS: dict[str, Callable[[dict[str, str]], str]] = {
+    "dropout_output": lambda record: "linear" if is_dropout(record.get("method", "")) else "",
+}
+"""Columns a file exported before they existed may lack: each one's value from the row's others."""
 
 
 def _parse(path: Path, line: int, record: dict[str, str]) -> ResultRow:
@@ -227,7 +226,7 @@ def _parse(path: Path, line: int, record: dict[str, str]) -> ResultRow:
     for name in COLUMNS:
         text = record.get(name)
         if text is None and name in LEGACY_COLUMNS:
-            text = _legacy_value(name, record)
+            text = LEGACY_COLUMNS[name](record)
         if text is None:
             raise ResultsDataError(f"{path}:{line}: field '{name}' is missing; expected columns {', '.join(COLUMNS)}")
         try:
