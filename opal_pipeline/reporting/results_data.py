@@ -148,6 +148,11 @@ def is_dropout(method: str) -> bool:
     return known is not None and known.model == "dropout"
 
 
+def is_linear_paper_head(row: ResultRow) -> bool:
+    """A protocol-paper dropout row learned with the linear head: not at the authors' protocol."""
+    return row.protocol == "paper" and row.dropout_output == "linear"
+
+
 def _dropout_output(cell: CellResult) -> str:
     return cell.experiment.settings.reward.dropout_output if is_dropout(cell.experiment.method) else ""
 
@@ -260,8 +265,7 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
     reward-only ReLU part so drops trained linear cells from Table 2 too: they are not at the
     protocol, and the cell reads `missing` until ReLU policies are exported."""
     with_relu = {_head_group(r) for r in rows if r.protocol == "paper" and r.dropout_output == "relu"}
-    superseded_head = [r.protocol == "paper" and r.dropout_output == "linear" and _head_group(r) in with_relu
-                       for r in rows]
+    superseded_head = [is_linear_paper_head(r) and _head_group(r) in with_relu for r in rows]
     cells = [(r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round) for r in rows]
     chosen: dict[tuple[str, ...], ResultRow] = {}
     for cell, r, old_head in zip(cells, rows, superseded_head):

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from opal_pipeline.evaluation.rollouts import normalized_score
-from opal_pipeline.reporting.results_data import ResultRow
+from opal_pipeline.reporting.results_data import ResultRow, is_linear_paper_head
 from opal_pipeline.reporting.tables import Table
 
 PAPER_VALUES = Path(__file__).with_name("paper_values.csv")
@@ -37,11 +37,16 @@ LINEAR_HEAD_NOTE = ("linear head: a protocol-paper dropout reward learned with a
 
 def linear_head(cells: list[ResultRow]) -> bool:
     """Whether any of `cells` is a protocol-paper dropout reward with the linear head."""
-    return any(c.protocol == "paper" and c.dropout_output == "linear" for c in cells)
+    return any(is_linear_paper_head(c) for c in cells)
 
 
 def _head_mark(text: str, cells: list[ResultRow]) -> str:
     return f"{text} · {LINEAR_HEAD}" if linear_head(cells) else text
+
+
+def _head_note(cells: list[ResultRow]) -> str:
+    """The table note that explains `linear head`, when any of `cells` carries the mark."""
+    return LINEAR_HEAD_NOTE if linear_head(cells) else ""
 
 
 @dataclass(frozen=True)
@@ -177,7 +182,7 @@ def table2(rows: list[ResultRow]) -> list[Table]:
                 table.csv_rows.append([task, method, interval.mean, interval.low, interval.high, interval.n,
                                        "" if value is None else value])
             table.rows.append(row)
-        table.note = LINEAR_HEAD_NOTE if linear_head([c for _, cells in group.tasks for c in cells]) else ""
+        table.note = _head_note([c for _, cells in group.tasks for c in cells])
         tables.append(table)
     return tables
 
@@ -205,7 +210,7 @@ def table2_raw_returns(rows: list[ResultRow]) -> list[Table]:
             table.csv_rows.append([task, "random policy", random_return, random_return, random_return, 1])
             table.csv_rows += [[task, m, i.mean, i.low, i.high, i.n] for m, i in zip(methods, learned, strict=True)]
             table.rows.append(row)
-        table.note = LINEAR_HEAD_NOTE if linear_head([c for _, cells in group.tasks for c in cells]) else ""
+        table.note = _head_note([c for _, cells in group.tasks for c in cells])
         tables.append(table)
     return tables
 
@@ -293,7 +298,7 @@ def table3(rows: list[ResultRow]) -> Table | None:
                 row.append(_head_mark(_paper_note(interval, paper.get(("table3", "any", task, f"{method}@{column}")),
                                                   3), models))
             table.rows.append(row)
-    table.note = LINEAR_HEAD_NOTE if linear_head(last) else ""
+    table.note = _head_note(last)
     return table
 
 
