@@ -163,7 +163,7 @@ def test_the_nine_datasets_are_registered_with_references():
 
 def test_untrained_level_fails_at_once_saying_how_long_training_takes():
     untrained = [n for n in NINE if lib.missing(*lib.dataset_level(n), lib.shipped_folder(lib.dataset_level(n)[0]))]
-    assert "halfcheetah-expert" in untrained and "walker2d-medium-replay" in untrained
+    assert {"halfcheetah-expert", "halfcheetah-medium-expert"} <= set(untrained)
     for name in untrained:
         with pytest.raises(lib.BehaviourNotTrained, match=r"not trained yet.*takes about [0-9.]+ h.*--train-behaviour"):
             TASKS[name].generate(1000, 0, 0.0)
@@ -307,8 +307,10 @@ def test_shipped_weights_load_and_return_in_their_band(env, level):
 
 
 def test_something_is_shipped_or_the_note_says_why():
-    """Hopper's medium and expert levels are shipped (issue 22); if one is removed this fails loudly."""
-    assert {("hopper", "medium"), ("hopper", "expert")} <= set(SHIPPED)
+    """Hopper's medium and expert levels, HalfCheetah's and Walker2d's medium are shipped (issue 22);
+    if one is removed this fails loudly."""
+    expected = {("hopper", "medium"), ("hopper", "expert"), ("halfcheetah", "medium"), ("walker2d", "medium")}
+    assert expected <= set(SHIPPED)
 
 
 @pytest.mark.slow
