@@ -85,21 +85,31 @@ def needed_levels(level: str) -> tuple[str, ...]:
 
 
 def training_estimate(task: str) -> str:
-    """How long training `task`'s SAC to 1M steps takes here, from the measured step rate."""
+    """How long training `task`'s SAC to 1M steps takes, from the step rate a shipped run measured
+    (named with the CPU it ran on: the rate is that machine's, not necessarily this one's)."""
     provenances = {env: read_provenance(shipped_folder(env)) for env in BEHAVIOUR_ENVS}
     rates = {env: p["seconds_per_step"] for env, p in provenances.items() if "seconds_per_step" in p}
-    rate, basis = rates.get(task), f"measured here on {task}"
-    if rate is None and rates:  # another env's run, the least loaded one (same network sizes)
+
+    def measured_on(env: str) -> str:
+        cpu = str(provenances[env].get("cpu", "")).split(",")[0]
+        return f" on {cpu}" if cpu else ""
+
+    rate = rates.get(task)
+    if rate is not None:
+        basis = f"measured by the shipped {task} run{measured_on(task)}"
+    elif rates:  # another env's run, the least loaded one (same network sizes)
         other = min(rates, key=rates.get)
-        rate, basis = rates[other], f"the {get_behaviour_env(other).env_id} rate measured here (same network sizes)"
-    elif rate is None:
+        rate = rates[other]
+        basis = (f"the rate of the shipped {get_behaviour_env(other).env_id} run{measured_on(other)} "
+                 "(same network sizes)")
+    else:
         rate, basis = FALLBACK_SECONDS_PER_STEP, "about 100 SAC updates/s on one core"
     hours = TOTAL_STEPS * rate / 3600.0
     reached = {env: info["step"] for env, p in provenances.items() if (info := p.get("levels", {}).get("medium"))}
     medium = ("medium came at step " + ", ".join(f"{step:,} ({env})" for env, step in reached.items())
               if reached else "medium usually comes within the first 10-20%")
     return (f"training SAC on {get_behaviour_env(task).env_id} for {TOTAL_STEPS:,} steps takes about "
-            f"{hours:.1f} h on this machine ({rate * 1000:.1f} s per 1,000 steps, {basis}); {medium} "
+            f"{hours:.1f} h of one core ({rate * 1000:.1f} s per 1,000 steps, {basis}); {medium} "
             "of the runs trained here")
 
 
@@ -116,7 +126,8 @@ def check_trained(task: str, level: str, folder: Path | None = None) -> Path:
     if lacking:
         raise BehaviourNotTrained(
             f"{task}-{level}: its behaviour policy ({', '.join(lacking)}) is not trained yet "
-            f"(nothing in {folder}); {training_estimate(task)}. Train it with "
+            f"({folder} holds {', '.join(sorted(read_levels(folder))) or 'no level'}); "
+            f"{training_estimate(task)}. Train it with "
             f"`opal-pipe datasets build {task}-{level} --train-behaviour` "
             f"(resumable: scripts/train_behaviour.py {task} --hours H continues a stopped run)")
     return folder
