@@ -113,11 +113,14 @@ def main() -> None:
                           f"({len(pairs)} paired seeds)" if pairs else "not run")
         print("| " + " | ".join(fields) + " |")
     learned = [r for r in base.values() if r["learned"]]
-    if len(learned) > 2:
-        offsets, returns = np.array([[r["mean_over_std"], r["return"]] for r in learned]).T
-        print(f"\nOver the {len(learned)} learned-reward cells: correlation of the offset (mean / std) with the "
-              f"return {np.corrcoef(offsets, returns)[0, 1]:+.2f}; {int(np.sum(offsets < 0))} of them trained on a "
-              f"reward whose buffer mean is negative.")
+    varying = [r for r in learned if np.isfinite(r["mean_over_std"])]  # a constant reward has no offset
+    if len(varying) > 2:
+        offsets, returns = np.array([[r["mean_over_std"], r["return"]] for r in varying]).T
+        constant = len(learned) - len(varying)
+        print(f"\nOver the {len(varying)} learned-reward cells whose reward varies"
+              + (f" ({constant} constant: left out)" if constant else "")
+              + f": correlation of the offset (mean / std) with the return {np.corrcoef(offsets, returns)[0, 1]:+.2f}; "
+              f"{int(np.sum(offsets < 0))} of them trained on a reward whose buffer mean is negative.")
 
 
 if __name__ == "__main__":
