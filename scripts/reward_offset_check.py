@@ -117,9 +117,9 @@ def main() -> None:
     if len(varying) > 2:
         offsets, returns = np.array([[r["mean_over_std"], r["return"]] for r in varying]).T
         constant = len(learned) - len(varying)
-        print(f"\nOver the {len(varying)} learned-reward cells whose reward varies"
-              + (f" ({constant} constant: left out)" if constant else "")
-              + f": correlation of the offset (mean / std) with the return {np.corrcoef(offsets, returns)[0, 1]:+.2f}; "
+        left_out = f" ({constant} constant: left out)" if constant else ""
+        print(f"\nOver the {len(varying)} learned-reward cells whose reward varies{left_out}: correlation of "
+              f"the offset (mean / std) with the return {np.corrcoef(offsets, returns)[0, 1]:+.2f}; "
               f"{int(np.sum(offsets < 0))} of them trained on a reward whose buffer mean is negative.")
 
 
