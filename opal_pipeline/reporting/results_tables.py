@@ -273,7 +273,9 @@ def table3(rows: list[ResultRow]) -> Table | None:
     5-round and the 10-round accuracy (a 10-round model's first 5 rounds are the 5-round model).
     Of two models with as many labels, the first read is kept: Table 3 takes the reward models of
     one dataset and protocol as one experiment (a changed reward learner, e.g. a noisy labeler,
-    belongs in its own part and report, not here).
+    belongs in its own part and report, not here). A method with any reward model at the
+    authors' ReLU dropout head drops its linear-head models in that group, so a 10-round
+    linear model of one policy variant never stands in for a 5-round ReLU model of another.
     """
     paper = paper_values()
     last = [r for r in rows if not r.round and r.method in QUERY_METHODS]
@@ -283,12 +285,17 @@ def table3(rows: list[ResultRow]) -> Table | None:
     table = Table("table3_heldout_accuracy", "Table 3: held-out pairwise accuracy after 5 / 10 rounds, mean "
                   "[95% bootstrap CI] over seeds (one reward model per seed, the one with the most labels); "
                   "paper value beside", ["reward models", "task", "rounds", *methods], [])
+    shown: list[ResultRow] = []
     for (task, protocol, dataset_key), cells in _groups(last, "task", "protocol", "dataset_key").items():
+        with_relu = {c.method for c in cells if c.dropout_output == "relu"}
         longest: dict[tuple[str, int], ResultRow] = {}
         for cell in cells:
+            if cell.method in with_relu and is_linear_paper_head(cell):
+                continue
             kept = longest.get((cell.method, cell.seed))
             if kept is None or cell.queries > kept.queries:
                 longest[(cell.method, cell.seed)] = cell
+        shown.extend(longest.values())
         label = f"protocol {protocol}, {cells[0].dataset_steps:,} transitions"
         for column, attribute in ((5, "heldout_accuracy_5"), (10, "heldout_accuracy_10")):
             row = [label, task, str(column)]
@@ -298,7 +305,7 @@ def table3(rows: list[ResultRow]) -> Table | None:
                 row.append(_head_mark(_paper_note(interval, paper.get(("table3", "any", task, f"{method}@{column}")),
                                                   3), models))
             table.rows.append(row)
-    table.note = _head_note(last)
+    table.note = _head_note(shown)
     return table
 
 

@@ -113,6 +113,22 @@ def test_table3_groups_reward_models_by_their_data_and_keeps_each_seeds_longest_
     assert len(table.rows) == 4
 
 
+def test_table3_takes_the_relu_head_over_a_longer_linear_model_of_another_variant():
+    relu = [dataclasses.replace(row("dropout-disagreement", s, 1.0, acc5=0.7, queries=10, reward_key=f"relu{s}"),
+                                dropout_output="relu") for s in range(2)]
+    linear = [dataclasses.replace(r, part="q", variant="ten rounds", queries=15, reward_key=f"lin{r.seed}",
+                                  heldout_accuracy_5=0.9, heldout_accuracy_10=0.95, dropout_output="linear")
+              for r in relu]
+    table = table3(relu + linear)
+    five, ten = (dict(zip(table.header, r))["dropout-disagreement"] for r in table.rows)
+    assert five.startswith("0.700 [") and "linear head" not in five
+    assert ten.startswith("missing") and table.note == ""
+    # without a ReLU model the linear ones stand, marked
+    only_linear = table3(linear)
+    assert dict(zip(only_linear.header, only_linear.rows[1]))["dropout-disagreement"].startswith("0.950 [")
+    assert only_linear.note.startswith("linear head:")
+
+
 def test_rows_round_trip_and_a_part_is_replaced_whole(tmp_path):
     rows = [row("gt", 0, 100.0), row("random", 1, float("nan"))]
     path = write_part(rows, tmp_path, "part-a")
