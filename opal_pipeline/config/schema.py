@@ -118,8 +118,10 @@ class RLConfig:
     updates: int = doc_field(100_000, "gradient updates per policy (AWR with critic_steps and actor_steps, as under "
                                       "protocol paper: iterations of that many critic then actor updates)")
     batch_size: int = doc_field(256, "transitions per update")
-    normalize_reward: Any = doc_field("auto", "true (z-score), false (as given) or auto: z-score without terminals, "
-                                               "divide by the std only with them (keeps the survival sign)")
+    normalize_reward: Any = doc_field("auto", "true (z-score), false (as given), auto: z-score without terminals, "
+                                               "divide by the std only with them (keeps the survival sign), or "
+                                               "nonnegative: shift the smallest reward to 0, divide by the std "
+                                               "(anchors a learned reward's free offset: surviving never costs)")
     replay_buffer: int | None = doc_field(None, "train on the last N transitions, in order (paper: 50000); null = all")
     log_every: int = doc_field(1000, "updates between logged training metrics")
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of one policy seed")
@@ -132,9 +134,9 @@ class RLConfig:
     def check(self, where: Where) -> None:
         _positive(where, updates=self.updates, batch_size=self.batch_size,
                   log_every=self.log_every, threads=self.threads)
-        if not (isinstance(self.normalize_reward, bool) or self.normalize_reward == "auto"):
+        if not (isinstance(self.normalize_reward, bool) or self.normalize_reward in ("auto", "nonnegative")):
             raise ConfigError(f"{where.child('normalize_reward').describe()}: got {self.normalize_reward!r}; "
-                              f"expected true, false or auto")
+                              f"expected true, false, auto or nonnegative")
         if self.replay_buffer is not None:
             _positive(where, replay_buffer=self.replay_buffer)
         if self.group_size is not None:

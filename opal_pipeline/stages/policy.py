@@ -68,15 +68,21 @@ def reward_variant(source: str, data: TransitionDataset, learned: np.ndarray | N
 
 def normalize_rewards(rewards: np.ndarray, mode: bool | str, terminals: np.ndarray) -> np.ndarray:
     """(N,) rewards as RL sees them. mode true: z-score; false: as given; "auto": z-score when
-    no transition is terminal, else divide by the std without shifting. A shift is harmless
-    only without terminals: with them it changes what ending an episode is worth (a constant
-    c per step adds c/(1-gamma) to surviving), so it can flip the incentive to survive; a
-    positive scale never does. Constant rewards (zero, avg) are returned unchanged."""
+    no transition is terminal, else divide by the std without shifting; "nonnegative": shift
+    so the smallest reward is 0, then divide by the std. A shift is harmless only without
+    terminals: with them it changes what ending an episode is worth (a constant c per step
+    adds c/(1-gamma) to surviving), so it can flip the incentive to survive; a positive scale
+    never does. Bradley-Terry leaves a learned reward's offset free, so "nonnegative" anchors
+    it: every step is worth at least nothing, surviving never costs (as the authors' ReLU
+    dropout head, whose rewards are never negative). Constant rewards (zero, avg) are returned
+    unchanged."""
     if mode is False:
         return rewards
     std = float(rewards.std())
     if std < 1e-8:
         return rewards
+    if mode == "nonnegative":
+        return ((rewards - rewards.min()) / std).astype(np.float32)
     if mode == "auto" and terminals.any():
         return (rewards / std).astype(np.float32)
     return ((rewards - rewards.mean()) / std).astype(np.float32)

@@ -50,6 +50,18 @@ def test_normalize_rewards_modes():
     assert normalize_rewards(r, False, some) is r
     constant = np.full(4, 0.5, dtype=np.float32)
     assert normalize_rewards(constant, "auto", some) is constant
+    assert normalize_rewards(constant, "nonnegative", some) is constant
+
+
+def test_nonnegative_anchors_a_learned_rewards_offset_at_its_smallest_step():
+    """Two rewards that differ by a constant (all Bradley-Terry can tell apart) train on the
+    same rewards under "nonnegative", the smallest at 0 and the spread as the z-score's."""
+    shape = np.array([-0.5, 0.0, 0.25, 1.5], dtype=np.float32)
+    some = np.array([False, False, False, True])
+    low, high = (normalize_rewards(shape + c, "nonnegative", some) for c in (-3.0, 7.0))
+    np.testing.assert_allclose(low, high, atol=1e-6)
+    np.testing.assert_allclose(low, (shape - shape.min()) / shape.std(), rtol=1e-6)
+    assert low.min() == 0.0 and low.dtype == np.float32
 
 
 def test_replay_buffer_keeps_the_last_transitions_in_order_with_their_rewards():
@@ -68,6 +80,7 @@ def test_rl_settings_are_checked(tiny_workflow):
                 "rl.batched_policies=sometimes"):
         with pytest.raises(ConfigError, match=bad.split("=")[0].split(".")[1]):
             load_sweep(tiny_workflow, [bad])
+    load_sweep(tiny_workflow, ["rl.normalize_reward=nonnegative"])  # the offset anchor is a mode too
 
 
 def test_group_size_that_fits():
