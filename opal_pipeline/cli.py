@@ -196,6 +196,10 @@ def _run(config, store: str | Path, tracking_uri: Optional[str], executor: str, 
                f"{result.count('failed')} failed, {result.count('skipped')} skipped in {result.wall_s:.1f} s")
     for key, path in result.failures.items():
         typer.echo(f"failed: {result.dag.nodes[key].stage} {result.dag.nodes[key].label}: {path}")
+    for label in result.constant_rewards:
+        typer.echo(f"warning: the learned reward of {label} is constant over every transition: its policies "
+                   f"trained on no reward signal (a dead ReLU dropout head does this; see "
+                   f"docs/results/analysis/relu-head-zero-rewards.md)")
     _hint(config, store, workflow, not no_tracking, remote_store)
     if not result.ok:
         raise typer.Exit(1)

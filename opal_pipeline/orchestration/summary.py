@@ -32,6 +32,7 @@ class SweepResult:
     random_returns: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     failures: dict[str, Path] = field(default_factory=dict)  # node key -> its traceback file
+    constant_rewards: list[str] = field(default_factory=list)  # relabel labels whose learned reward is one value
 
     def count(self, status: str) -> int:
         return sum(1 for o in self.outcomes.values() if o.status == status)
@@ -42,6 +43,24 @@ class SweepResult:
 
     def computed_stages(self) -> list[str]:
         return sorted(o.stage for o in self.outcomes.values() if o.status == "computed")
+
+
+def constant_rewards(dag: Dag, outcomes: dict[str, NodeOutcome]) -> list[str]:
+    """Labels of the finished relabel nodes whose learned reward is one value on every
+    transition (its std is float32 rounding of its mean): a policy trained on it sees no reward
+    at all, as the zero baseline's. The authors' ReLU dropout head does this when it dies
+    (docs/results/analysis/relu-head-zero-rewards.md); the sweep says so instead of scoring it
+    silently."""
+    labels = []
+    for key, node in dag.nodes.items():
+        outcome = outcomes.get(key)
+        if node.stage != "relabel" or outcome is None or outcome.status not in DONE:
+            continue
+        mean = outcome.output.metrics.get("relabel/reward_mean", float("nan"))
+        std = outcome.output.metrics.get("relabel/reward_std", float("nan"))
+        if math.isfinite(std) and std <= 1e-6 * max(1.0, abs(mean)):
+            labels.append(f"{node.label} (every reward {mean:.4g})")
+    return sorted(labels)
 
 
 def summarize(sweep: SweepConfig, result: SweepResult, tracker: Tracker, store_root: Path | None,
@@ -58,6 +77,7 @@ def summarize(sweep: SweepConfig, result: SweepResult, tracker: Tracker, store_r
         return outcome.output.metrics.get("eval/return", float("nan"))  # env: none has no return
 
     result.scores, result.random_returns = cell_scores(dag.cells, eval_return)
+    result.constant_rewards = constant_rewards(dag, outcomes)
     for cell, score in zip(dag.cells, result.scores):
         metrics = {"eval/return": score.raw_return, "eval/normalized_score": score.normalized}
         tracker.log_cell_metrics(cell.nodes["evaluate"], {k: v for k, v in metrics.items() if math.isfinite(v)})
@@ -79,6 +99,7 @@ def summarize(sweep: SweepConfig, result: SweepResult, tracker: Tracker, store_r
     summary = {f"random_policy/{task}/return": v for task, v in result.random_returns.items()}
     summary.update(extra or {})
     summary.update({f"sweep/{status}": result.count(status) for status in ("computed", "cached", "failed", "skipped")})
+    summary["sweep/constant_learned_rewards"] = len(result.constant_rewards)
     tracker.log_sweep_summary(summary, files)
 
 
