@@ -16,12 +16,13 @@ import argparse
 
 import torch
 
+from opal_pipeline.config.schema import RewardConfig
 from opal_pipeline.config.workflow import load_sweep
 from opal_pipeline.preference.reward_models import make_reward_model
 from opal_pipeline.store.keys import derive_seed
 
 
-def zero_share_at_init(obs_dim: int, seed: int, reward, states: torch.Tensor) -> float:
+def zero_share_at_init(obs_dim: int, seed: int, reward: RewardConfig, states: torch.Tensor) -> float:
     """Share of `states` (N, obs_dim) whose initial mask-free reward is exactly 0."""
     model = make_reward_model("dropout", obs_dim, tuple(reward.hidden_sizes), 1, reward.dropout,
                               reward.dropout_passes, derive_seed("reward", seed), torch.zeros(obs_dim),

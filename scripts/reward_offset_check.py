@@ -30,7 +30,7 @@ from opal_pipeline.data.schema import read_parquet  # noqa: E402
 from opal_pipeline.orchestration.dag import build_dag  # noqa: E402
 from opal_pipeline.stages.dataset import DATASET_FILE  # noqa: E402
 from opal_pipeline.stages.policy import reward_variant, training_data  # noqa: E402
-from opal_pipeline.stages.relabel import REWARDS_FILE, read_rewards  # noqa: E402
+from opal_pipeline.stages.relabel import REWARDS_FILE, is_constant, read_rewards  # noqa: E402
 from opal_pipeline.store.artifact_store import ArtifactStore  # noqa: E402
 
 
@@ -63,7 +63,7 @@ def cells(workflow: str, overrides: list[str], store: ArtifactStore) -> dict[tup
         else:
             _, rewards = training_data(replace(policy, normalize_reward=False), data, learned)
         mean, std = float(rewards.mean()), float(rewards.std())
-        constant = std <= 1e-6 * max(1.0, abs(mean))  # a constant reward's float32 std is rounding, not spread
+        constant = is_constant(mean, std)
         _, gt_rewards = training_data(replace(policy, reward_source="gt", normalize_reward=False), data, None)
         out[(cell.experiment.method, cell.experiment.seed)] = {
             "mean_over_std": float("nan") if constant else mean / std,

@@ -16,6 +16,7 @@ from opal_pipeline.orchestration.attachments import cell_figures
 from opal_pipeline.orchestration.dag import Dag
 from opal_pipeline.orchestration.execute import NodeOutcome
 from opal_pipeline.reporting.collect import cell_scores, collect
+from opal_pipeline.stages.relabel import is_constant
 from opal_pipeline.store.keys import canonical_json
 from opal_pipeline.tracking.base import NullTracker, Tracker
 
@@ -47,8 +48,8 @@ class SweepResult:
 
 def constant_rewards(dag: Dag, outcomes: dict[str, NodeOutcome]) -> list[str]:
     """Labels of the finished relabel nodes whose learned reward is one value on every
-    transition (its std is float32 rounding of its mean): a policy trained on it sees no reward
-    at all, as the zero baseline's. The authors' ReLU dropout head does this when it dies
+    transition (`is_constant`): a policy trained on it sees no reward at all, as the zero
+    baseline's. The authors' ReLU dropout head does this when it dies
     (docs/results/analysis/relu-head-zero-rewards.md); the sweep says so instead of scoring it
     silently."""
     labels = []
@@ -58,7 +59,7 @@ def constant_rewards(dag: Dag, outcomes: dict[str, NodeOutcome]) -> list[str]:
             continue
         mean = outcome.output.metrics.get("relabel/reward_mean", float("nan"))
         std = outcome.output.metrics.get("relabel/reward_std", float("nan"))
-        if math.isfinite(std) and std <= 1e-6 * max(1.0, abs(mean)):
+        if math.isfinite(std) and is_constant(mean, std):
             labels.append(f"{node.label} (every reward {mean:.4g})")
     return sorted(labels)
 

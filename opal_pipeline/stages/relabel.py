@@ -22,6 +22,12 @@ def read_rewards(path) -> np.ndarray:
     return pq.read_table(path).column("reward").to_numpy().astype(np.float32)
 
 
+def is_constant(mean: float, std: float) -> bool:
+    """Whether rewards with this mean and std are one value: a constant's float32 std is
+    rounding of its mean, not spread (a dead ReLU dropout head gives 0 everywhere)."""
+    return std <= 1e-6 * max(1.0, abs(mean))
+
+
 @dataclass(frozen=True)
 class RelabelParams(StageParams):
     """`round`: the active-learning round whose model relabels (None: the last)."""
