@@ -73,10 +73,13 @@ def superseded_parts(parts: list[dict]) -> dict[str, str]:
 
 
 def best_active(curves: dict[str, list[tuple[int, Interval]]]) -> str | None:
-    """The active method with the highest mean score at its largest label count."""
-    active = {m: points[-1][1].mean for m, points in curves.items() if m != "random" and points}
-    active = {m: v for m, v in active.items() if math.isfinite(v)}
-    return max(active, key=active.get) if active else None
+    """The active method with the highest mean score at its largest label count, of those
+    with a curve (points at two label counts or more) when any has one: an end point alone is
+    not a curve to set beside random's."""
+    active = {m: points for m, points in curves.items() if m != "random" and points
+              and math.isfinite(points[-1][1].mean)}
+    with_curve = {m: points for m, points in active.items() if len(points) > 1} or active
+    return max(with_curve, key=lambda m: with_curve[m][-1][1].mean) if with_curve else None
 
 
 def efficiency_figure(task: str, label: str, curves: dict[str, list[tuple[int, Interval]]], path: Path) -> Path:

@@ -165,6 +165,19 @@ def test_label_efficiency_reads_every_point_on_the_seeds_all_points_have():
     assert at_ten.mean == pytest.approx(100 * 30 / 90) and curves.by_method["ensemble-infogain"][0][1].n == 3
 
 
+def test_the_figure_sets_random_beside_the_best_active_method_that_has_a_curve():
+    from opal_pipeline.reporting.results_index import best_active
+    from opal_pipeline.reporting.results_tables import Interval
+
+    def at(*means):
+        return [(10 * (i + 1), Interval(m, m - 1, m + 1, 3)) for i, m in enumerate(means)]
+
+    curves = {"random": at(40.0, 45.0), "ensemble-disagreement": at(50.0, 55.0), "dropout-disagreement": at(70.0)}
+    assert best_active(curves) == "ensemble-disagreement"  # dropout's end point alone is not a curve
+    assert best_active({"random": at(40.0, 45.0), "dropout-disagreement": at(70.0)}) == "dropout-disagreement"
+    assert best_active({"random": at(40.0)}) is None
+
+
 def test_build_results_writes_index_tables_and_a_label_efficiency_figure(tmp_path):
     rows = [row("gt", s, 100.0) for s in range(2)]
     rows += [row(m, s, 40.0 + 10 * s + 20 * (q > 5), round_="" if q > 5 else "0", queries=q)
