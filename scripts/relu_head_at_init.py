@@ -18,6 +18,7 @@ import torch
 
 from opal_pipeline.config.schema import RewardConfig
 from opal_pipeline.config.workflow import load_sweep
+from opal_pipeline.preference.dead_head import zero_share
 from opal_pipeline.preference.reward_models import make_reward_model
 from opal_pipeline.store.keys import derive_seed
 
@@ -27,8 +28,7 @@ def zero_share_at_init(obs_dim: int, seed: int, reward: RewardConfig, states: to
     model = make_reward_model("dropout", obs_dim, tuple(reward.hidden_sizes), 1, reward.dropout,
                               reward.dropout_passes, derive_seed("reward", seed), torch.zeros(obs_dim),
                               torch.ones(obs_dim), reward.dropout_mask, "relu")
-    with torch.no_grad():
-        return float((model.mean_reward(states) == 0).float().mean())
+    return zero_share(model, states)
 
 
 def main() -> None:

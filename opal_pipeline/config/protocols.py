@@ -39,6 +39,7 @@ PAPER_PRESET: dict[str, Any] = {
         "dropout_passes": 30,
         "dropout_mask": "per_pair",  # one mask per pass, shared by both snippets of a pair
         "dropout_output": "relu",    # DropoutNet ends in F.relu (utils.py:477): rewards >= 0
+        "dropout_dead_head": "keep",  # PyTorch's default init, dead or alive (redraw: a deviation)
         "initial_epochs": 5,
         "epochs_per_round": 1,
         "batch_size": 1,

@@ -16,6 +16,7 @@ from opal_pipeline.config.yaml_source import ConfigError
 POOL_LAYOUTS = ("random", "consecutive")
 DROPOUT_MASKS = ("per_state", "per_pair")
 DROPOUT_OUTPUTS = ("linear", "relu")
+DROPOUT_DEAD_HEADS = ("keep", "redraw")
 RL_DEVICES = ("cpu", "auto", "cuda")
 
 
@@ -74,6 +75,9 @@ class RewardConfig:
                                                "per pass shared by every state of both snippets of a pair")
     dropout_output: str = doc_field("linear", "the dropout net's output: linear (any sign), or relu (paper: the authors' "
                                               "DropoutNet, every reward >= 0); ensembles are linear either way")
+    dropout_dead_head: str = doc_field("keep", "a relu head that gives 0 on most states before any label cannot learn "
+                                               "(no pair has a gradient): keep it (paper: the authors' init) or "
+                                               "redraw its initial weights until it is alive (a deviation)")
     initial_pairs: int = doc_field(5, "random pairs labelled before the first active round")
     initial_epochs: int = doc_field(5, "training epochs on the initial pairs")
     rounds: int = doc_field(10, "active-learning rounds")
@@ -109,6 +113,7 @@ class RewardConfig:
             raise ConfigError(f"{where.child('hidden_sizes').describe()}: expected positive layer sizes")
         _one_of(where.child("dropout_mask"), self.dropout_mask, DROPOUT_MASKS)
         _one_of(where.child("dropout_output"), self.dropout_output, DROPOUT_OUTPUTS)
+        _one_of(where.child("dropout_dead_head"), self.dropout_dead_head, DROPOUT_DEAD_HEADS)
         if self.entropy_base <= 1.0:
             raise ConfigError(f"{where.child('entropy_base').describe()}: got {self.entropy_base}; expected > 1")
 

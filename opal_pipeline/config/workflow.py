@@ -459,6 +459,11 @@ def _task_settings(ref: str | dict[str, Any], preset: dict[str, Any], base: dict
     task_sections = _sections(own or {}, where.child("overrides").child(task))
     merged = _deep_merge(_deep_merge(_deep_merge(spec.defaults, preset), base), task_sections)
     resolved = build(StageSettings, merged, task_where)
+    if resolved.reward.dropout_dead_head == "redraw" and resolved.reward.dropout_output != "relu":
+        # checked on the resolved sections: the protocol preset may be what sets the relu head
+        raise ConfigError(f"{task_where.child('reward').child('dropout_dead_head').describe()}: redraw applies to a "
+                          f"relu head; {task}'s reward.dropout_output is {resolved.reward.dropout_output!r} "
+                          f"(expected relu, or dropout_dead_head: keep)")
     for algorithm in algorithms:
         try:
             make_config(algorithm, resolved.rl.params.get(algorithm) or {})

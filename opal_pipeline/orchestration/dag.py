@@ -176,9 +176,11 @@ def _reward_nodes(dag: Dag, sweep: SweepConfig, experiment: Experiment, dataset:
                    f"{task}/seed{seed}")
     schedule = as_fields(s.reward)
     output = schedule.pop("dropout_output")
+    dead_head = schedule.pop("dropout_dead_head")
     params = RewardParams(**schedule, method=method.name, model=method.model,
                           acquisition=method.acquisition, seed=seed, **labels_source_params(sweep),
                           dropout_output=output if method.model == "dropout" and output != "linear" else None,
+                          dropout_dead_head=dead_head if method.model == "dropout" and dead_head != "keep" else None,
                           dropout_sampler=2 if method.model == "dropout" else None)
     label = f"{task}/{method.name}/seed{seed}"
     reward = dag.add("reward", params, {"dataset": dataset, "pool": pool}, s.reward.threads, label)

@@ -47,14 +47,17 @@ class DropoutRewardNet(nn.Module):
     """r(s) with dropout p on the last hidden layer; `n_samples` = MC passes at query time.
 
     Initial weights and training masks come from generators seeded by
-    ``derive_seed(seed, purpose)``; the global torch generator is never touched.
+    ``derive_seed(seed, purpose)``; the global torch generator is never touched. `init_draw`
+    k > 0 draws the initial weights from another generator (a re-drawn dead head,
+    preference/dead_head.py); the training masks stay those of `seed`.
     """
 
     train_members = 1
 
     def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...], dropout: float, passes: int, seed: int,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None,
-                 chunk_states: int = 4096, mask_mode: str = "per_state", output: str = "linear"):
+                 chunk_states: int = 4096, mask_mode: str = "per_state", output: str = "linear",
+                 init_draw: int = 0):
         super().__init__()
         if mask_mode not in MASK_MODES:
             raise ValueError(f"unknown dropout mask mode {mask_mode!r}; expected one of {MASK_MODES}")
@@ -65,7 +68,8 @@ class DropoutRewardNet(nn.Module):
         self.p = dropout
         self.mask_mode = mask_mode
         self.chunk_states = chunk_states
-        init = torch.Generator().manual_seed(derive_seed(seed, "reward/dropout/init"))
+        init_purpose = "reward/dropout/init" if init_draw == 0 else f"reward/dropout/init/redraw{init_draw}"
+        init = torch.Generator().manual_seed(derive_seed(seed, init_purpose))
         sizes = (obs_dim, *hidden_sizes)
         self.trunk = nn.Sequential(*[m for a, b in zip(sizes[:-1], sizes[1:])
                                      for m in (_seeded_linear(a, b, init), nn.ReLU())])

@@ -150,12 +150,13 @@ class EnsembleRewardNet(nn.Module):
 
 def make_reward_model(kind: str, obs_dim: int, hidden_sizes: tuple[int, ...], members: int, dropout: float,
                       dropout_passes: int, seed: int, obs_mean: torch.Tensor, obs_std: torch.Tensor,
-                      dropout_mask: str = "per_state", dropout_output: str = "linear") -> RewardModel:
+                      dropout_mask: str = "per_state", dropout_output: str = "linear",
+                      init_draw: int = 0) -> RewardModel:
     """The reward model a query method names: `ensemble` (M members) or `dropout` (1 net, MC passes;
-    `dropout_output` its head, linear or relu)."""
+    `dropout_output` its head, linear or relu; `init_draw` which draw of its initial weights)."""
     if kind == "ensemble":
         return EnsembleRewardNet(obs_dim, hidden_sizes, members, seed, obs_mean, obs_std)
     if kind == "dropout":
         return DropoutRewardNet(obs_dim, hidden_sizes, dropout, dropout_passes, seed, obs_mean, obs_std,
-                                mask_mode=dropout_mask, output=dropout_output)
+                                mask_mode=dropout_mask, output=dropout_output, init_draw=init_draw)
     raise ValueError(f"unknown reward model '{kind}'; expected one of ['ensemble', 'dropout']")

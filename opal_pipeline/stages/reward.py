@@ -22,6 +22,7 @@ from opal_pipeline.config.schema import RewardConfig
 from opal_pipeline.data.schema import TransitionDataset, read_parquet
 from opal_pipeline.data.snippets import QueryPool, snippet_rows
 from opal_pipeline.preference.active_learning import run_active_learning
+from opal_pipeline.preference.dead_head import draw_live_head
 from opal_pipeline.preference.labelers import OracleLabeler, OracleNoise, snippet_sums
 from opal_pipeline.preference.reward_models import make_reward_model
 from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, write_left_out
@@ -54,6 +55,9 @@ class RewardParams(RewardConfig, StageParams):
     dropout_output: str | None = keyed_when_set()
     """A dropout model's head when it is not linear ("relu"); None (linear, and every ensemble)
     keeps the keys of rewards learned before the setting existed."""
+    dropout_dead_head: str | None = keyed_when_set()
+    """"redraw" when a dead ReLU dropout head's initial weights are re-drawn; None (keep, the
+    authors' init) keeps the keys of rewards learned before the setting existed."""
     dropout_sampler: int | None = keyed_when_set()
     """2 for dropout models: their query-time mask sampler changed (16-bit masks), so dropout
     rewards cached with the old sampler are recomputed; ensemble keys are kept."""
@@ -78,7 +82,8 @@ def build_model(spec: dict[str, Any]) -> torch.nn.Module:
     zeros = torch.zeros(spec["obs_dim"])
     return make_reward_model(spec["kind"], spec["obs_dim"], tuple(spec["hidden_sizes"]), spec["ensemble_size"],
                              spec["dropout"], spec["dropout_passes"], spec["seed"], zeros, zeros + 1,
-                             spec.get("dropout_mask", "per_state"), spec.get("dropout_output", "linear"))
+                             spec.get("dropout_mask", "per_state"), spec.get("dropout_output", "linear"),
+                             init_draw=spec.get("init_draw", 0))
 
 
 def round_file(round_index: int) -> str:
@@ -129,14 +134,29 @@ def run(ctx: StageContext) -> StageOutput:
             "ensemble_size": schedule.ensemble_size, "dropout": schedule.dropout,
             "dropout_passes": schedule.dropout_passes, "dropout_mask": schedule.dropout_mask, "seed": ctx.seed,
             "dropout_output": p.dropout_output or "linear"}
-    model = make_reward_model(spec["kind"], data.obs_dim, tuple(schedule.hidden_sizes), schedule.ensemble_size,
-                              schedule.dropout, schedule.dropout_passes, ctx.seed,
-                              states.mean(0), states.std(0), schedule.dropout_mask, spec["dropout_output"])
+    sample = np.random.default_rng(sub_seed(ctx.seed, "reward/correlation_sample")).choice(len(data), min(schedule.correlation_sample, len(data)),
+                                                        replace=False)
+    obs_mean, obs_std = states.mean(0), states.std(0)
+
+    def initial_model(draw: int = 0) -> torch.nn.Module:
+        return make_reward_model(spec["kind"], data.obs_dim, tuple(schedule.hidden_sizes), schedule.ensemble_size,
+                                 schedule.dropout, schedule.dropout_passes, ctx.seed, obs_mean, obs_std,
+                                 schedule.dropout_mask, spec["dropout_output"], init_draw=draw)
+
+    init_metrics: dict[str, float] = {}
+    if p.dropout_dead_head == "redraw":
+        kept = draw_live_head(initial_model, states[sample])
+        model, spec["init_draw"] = kept.model, kept.draw
+        init_metrics = {"reward/init_draw": float(kept.draw),
+                        "reward/zero_share_at_init": kept.zero_shares[kept.draw],
+                        "reward/zero_share_at_first_draw": kept.zero_shares[0]}
+        shares = ", ".join(f"{v:.2f}" for v in kept.zero_shares)
+        ctx.progress(0, schedule.rounds, "round", f"initial head: draw {kept.draw} kept (zero shares {shares})")
+    else:
+        model = initial_model()
     if labeler is None:
         labeler = ctx.labeler_for(dataset_path, p) if ctx.labeler_for else OracleLabeler(
             data.gt_rewards, OracleNoise(**p.oracle) if p.oracle else None)
-    sample = np.random.default_rng(sub_seed(ctx.seed, "reward/correlation_sample")).choice(len(data), min(schedule.correlation_sample, len(data)),
-                                                        replace=False)
     gt_sample = data.gt_rewards[sample].astype(np.float64) if data.has_truth else None
 
     def on_round_end(round_index: int, net: torch.nn.Module) -> dict[str, float]:
@@ -170,7 +190,7 @@ def run(ctx: StageContext) -> StageOutput:
     if gt_sample is None:
         write_left_out(ctx.out, {"reward/heldout_accuracy": NO_TRUTH, "reward/gt_correlation": NO_TRUTH})
     final = {name: points[-1][1] for name, points in result.series.items()}
-    return StageOutput(metrics={f"{k}_final": v for k, v in final.items()}, series=result.series,
+    return StageOutput(metrics={**{f"{k}_final": v for k, v in final.items()}, **init_metrics}, series=result.series,
                        record=labels_record(p, rows))
 
 

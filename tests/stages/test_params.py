@@ -100,3 +100,17 @@ def test_a_relu_dropout_head_rekeys_dropout_rewards_only(tiny_workflow):
     assert linear["dropout-disagreement"][1].dropout_output is None  # linear: the keys of older rewards
     assert relu["dropout-disagreement"][1].key_fields()["dropout_output"] == "relu"
     assert reward_keys("reward.dropout_output=linear") == linear
+
+
+def test_redrawing_a_dead_relu_head_rekeys_dropout_rewards_only(tiny_workflow):
+    def reward_keys(*settings):
+        dag = build_dag(load_sweep(tiny_workflow, ["methods=[random,dropout-disagreement]", "baselines=[]",
+                                                   "reward.dropout_output=relu", *settings]))
+        return {n.params.method: (key, n.params) for key, n in dag.nodes.items() if n.stage == "reward"}
+
+    kept, redrawn = reward_keys(), reward_keys("reward.dropout_dead_head=redraw")
+    assert reward_keys("reward.dropout_dead_head=keep") == kept  # keep: the keys of older rewards
+    assert kept["dropout-disagreement"][1].dropout_dead_head is None
+    assert kept["random"][0] == redrawn["random"][0] and redrawn["random"][1].dropout_dead_head is None
+    assert kept["dropout-disagreement"][0] != redrawn["dropout-disagreement"][0]
+    assert redrawn["dropout-disagreement"][1].key_fields()["dropout_dead_head"] == "redraw"
