@@ -61,6 +61,10 @@ class ResultRow:
     """A dropout method's reward head, "linear" or "relu"; empty for every other method. Files
     exported before the column existed (session 15) read as "linear" for dropout methods: every
     dropout head was linear then."""
+    deviation: str = ""
+    """A change to how the row's reward was learned that its protocol does not make (e.g. "dead
+    ReLU heads redrawn"); empty at the protocol. Such rows stay out of Tables 1-3 and the curves
+    and are shown beside the protocol's own cells (`results_tables.deviation_tables`)."""
 
 
 COLUMNS = tuple(f.name for f in fields(ResultRow))
@@ -157,6 +161,16 @@ def _dropout_output(cell: CellResult) -> str:
     return cell.experiment.settings.reward.dropout_output if is_dropout(cell.experiment.method) else ""
 
 
+DEAD_HEADS_REDRAWN = "dead ReLU heads redrawn"
+
+
+def reward_deviation(cell: CellResult) -> str:
+    """The cell's reward-learning deviation from its protocol, "" for none: a dropout method whose
+    dead initial ReLU head was re-drawn (`reward.dropout_dead_head: redraw`)."""
+    redrawn = is_dropout(cell.experiment.method) and cell.experiment.settings.reward.dropout_dead_head == "redraw"
+    return DEAD_HEADS_REDRAWN if redrawn else ""
+
+
 def _queries(cell: CellResult) -> int:
     """Labels behind the cell's reward: initial pairs plus queries of the rounds it used."""
     if cell.rounds is None:
@@ -190,7 +204,7 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             protocol=str(getattr(results.sweep, "protocol", "opal")),
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),
             dataset_key=cell.cell.nodes.get("dataset", ""), commit=commit or made_at(cell, commit_label()),
-            cpu=cpu, dropout_output=_dropout_output(cell)))
+            cpu=cpu, dropout_output=_dropout_output(cell), deviation=reward_deviation(cell)))
     return rows
 
 
@@ -222,6 +236,7 @@ def write_part(rows: list[ResultRow], folder: Path | str, part: str) -> Path:
 
 LEGACY_COLUMNS: dict[str, Callable[[dict[str, str]], str]] = {
     "dropout_output": lambda record: "linear" if is_dropout(record.get("method", "")) else "",
+    "deviation": lambda record: "",
 }
 """Columns a file exported before they existed may lack: each one's value from the row's others."""
 
@@ -253,7 +268,7 @@ def read_part(path: Path | str) -> list[ResultRow]:
 
 
 def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow]]:
-    """(kept, dropped): one row per (variant, task, method, algorithm, seed, round), the first
+    """(kept, dropped): one row per (variant, deviation, task, method, algorithm, seed, round), the first
     in part order that has a policy's return (a reward-only row of an `--until reward` part
     gives way to a later part's trained cell; failing that, the first). Two parts of one table
     may both train a cell (the sweep adds the `gt` baseline to every part that normalizes by
@@ -266,7 +281,7 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
     protocol, and the cell reads `missing` until ReLU policies are exported."""
     with_relu = {_head_group(r) for r in rows if r.protocol == "paper" and r.dropout_output == "relu"}
     superseded_head = [is_linear_paper_head(r) and _head_group(r) in with_relu for r in rows]
-    cells = [(r.variant, r.task, r.method, r.algorithm, str(r.seed), r.round) for r in rows]
+    cells = [(r.variant, r.deviation, r.task, r.method, r.algorithm, str(r.seed), r.round) for r in rows]
     chosen: dict[tuple[str, ...], ResultRow] = {}
     for cell, r, old_head in zip(cells, rows, superseded_head):
         if old_head:
@@ -281,7 +296,7 @@ def unique_cells(rows: list[ResultRow]) -> tuple[list[ResultRow], list[ResultRow
 
 
 def _head_group(r: ResultRow) -> tuple[str, ...]:
-    return (r.variant, r.task, r.method, r.algorithm, r.round)
+    return (r.variant, r.deviation, r.task, r.method, r.algorithm, r.round)
 
 
 def read_all(folder: Path | str) -> list[ResultRow]:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from opal_pipeline.reporting.results_data import ResultRow, ResultsDataError, read_all, unique_cells
+from opal_pipeline.reporting.deviation_tables import deviation_tables
 from opal_pipeline.reporting.results_tables import (
     QUERY_METHODS,
     Interval,
@@ -210,14 +211,16 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
              *(out / "figures").glob("label_efficiency_*.png")]
     for path in stale:  # a table or curve no row makes any more (its part superseded) goes; the rest are rewritten
         path.unlink()
-    normalized_and_raw = zip(table2(rows), table2_raw_returns(rows), strict=True)  # one pair per Table 2
-    build.tables = [*(table for pair in normalized_and_raw for table in pair), *table1(rows, threshold)]
-    accuracy = table3(rows)
+    at_protocol = [r for r in rows if not r.deviation]  # deviation rows: their own tables, beside the protocol's
+    normalized_and_raw = zip(table2(at_protocol), table2_raw_returns(at_protocol), strict=True)  # one per Table 2
+    build.tables = [*(table for pair in normalized_and_raw for table in pair), *table1(at_protocol, threshold)]
+    accuracy = table3(at_protocol)
     if accuracy is not None:
         build.tables.append(accuracy)
+    build.tables += deviation_tables(rows)
     for table in build.tables:
         table.write(out / "tables")
-    for (variant, task, algorithm), curves in label_efficiency(rows).items():
+    for (variant, task, algorithm), curves in label_efficiency(at_protocol).items():
         name = f"label_efficiency_{task}_{algorithm}_{slug(variant)}.png"
         seeds = ", ".join(str(s) for s in curves.seeds)
         build.figures.append(efficiency_figure(task, f"{algorithm.upper()}, {variant}; seeds {seeds}",
@@ -236,7 +239,7 @@ def index_markdown(build: ResultsBuild, rows: list[ResultRow]) -> str:
              "beside ours. `(outside CI)` marks a paper value outside our 95% bootstrap interval.", "",
              f"{len(rows)} cells in {len(build.parts)} parts; {n_scored} with a normalized score.", ""]
     lines += _parts_section(build.parts, rows, build.superseded)
-    lines += _plan_section(build.out / PLAN_FILE, rows)
+    lines += _plan_section(build.out / PLAN_FILE, [r for r in rows if not r.deviation])
     lines += _duplicates_section(build.duplicates)
     for table in build.tables:
         lines += [f"## {table.title}", "", table.markdown(), ""]

@@ -112,7 +112,7 @@ def _paper_note(interval: Interval, paper: float | None, digits: int) -> str:
     return f"{interval.text(digits)} · paper {paper:.{digits}f}{verdict}"
 
 
-def _groups(rows: list[ResultRow], *fields: str) -> dict[tuple, list[ResultRow]]:
+def group_rows(rows: list[ResultRow], *fields: str) -> dict[tuple, list[ResultRow]]:
     groups: dict[tuple, list[ResultRow]] = defaultdict(list)
     for r in rows:
         groups[tuple(getattr(r, f) for f in fields)].append(r)
@@ -148,12 +148,12 @@ def table2_groups(rows: list[ResultRow], scores: dict[ResultRow, float]) -> list
     paper = paper_values()
     last = [r for r in rows if not r.round and math.isfinite(scores[r])]  # reward-only rows: Table 3 alone
     groups = []
-    for (variant, algorithm), group in _groups(last, "variant", "algorithm").items():
+    for (variant, algorithm), group in group_rows(last, "variant", "algorithm").items():
         methods = [m for m in QUERY_METHODS if any(r.method == m for r in group)]
         if not methods:
             continue
         tasks = []
-        for (task,), cells in _groups(group, "task").items():
+        for (task,), cells in group_rows(group, "task").items():
             in_paper = any(("table2", algorithm, task, method) in paper for method in methods)
             if in_paper or any(c.method in methods for c in cells):
                 tasks.append((task, cells))
@@ -221,12 +221,12 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
     paper = paper_values()
     last = [r for r in rows if not r.round and r.method in ("gt", "avg", "zero")]
     tables = []
-    for (variant, algorithm), group in _groups(last, "variant", "algorithm").items():
+    for (variant, algorithm), group in group_rows(last, "variant", "algorithm").items():
         table = Table(f"table1_{algorithm}_{slug(variant)}", f"Table 1 ({algorithm.upper()}), {variant}: raw "
                       "returns, mean [95% bootstrap CI] over seeds; paper value beside each",
                       ["task", "seeds", "GT", "Avg", "Zero", "Random policy", "Degradation %",
                        f"verdict at {threshold:g}%"], [])
-        for (task,), cells in _groups(group, "task").items():
+        for (task,), cells in group_rows(group, "task").items():
             means = {}
             row = [task, _seeds(cells)]
             for column in ("gt", "avg", "zero"):
@@ -286,7 +286,7 @@ def table3(rows: list[ResultRow]) -> Table | None:
                   "[95% bootstrap CI] over seeds (one reward model per seed, the one with the most labels); "
                   "paper value beside", ["reward models", "task", "rounds", *methods], [])
     shown: list[ResultRow] = []
-    for (task, protocol, dataset_key), cells in _groups(last, "task", "protocol", "dataset_key").items():
+    for (task, protocol, dataset_key), cells in group_rows(last, "task", "protocol", "dataset_key").items():
         with_relu = {c.method for c in cells if c.dropout_output == "relu"}
         longest: dict[tuple[str, int], ResultRow] = {}
         for cell in cells:
@@ -325,7 +325,7 @@ def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], Effici
     scores = normalized_scores(rows)
     curves: dict[tuple[str, str, str], EfficiencyCurves] = {}
     learned = [r for r in rows if r.method in QUERY_METHODS and math.isfinite(scores[r])]
-    for key, group in _groups(learned, "variant", "task", "algorithm").items():
+    for key, group in group_rows(learned, "variant", "task", "algorithm").items():
         seeds_at: dict[tuple[str, int], set[int]] = defaultdict(set)
         for r in group:
             seeds_at[(r.method, r.queries)].add(r.seed)
@@ -335,9 +335,9 @@ def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], Effici
         if not common:
             continue
         by_method: dict[str, list[tuple[int, Interval]]] = {}
-        for (method,), cells in _groups([r for r in group if r.seed in common], "method").items():
+        for (method,), cells in group_rows([r for r in group if r.seed in common], "method").items():
             points = [(labels, bootstrap_interval([scores[c] for c in same]))
-                      for (labels,), same in _groups(cells, "queries").items()]
+                      for (labels,), same in group_rows(cells, "queries").items()]
             by_method[method] = sorted(points)
         curves[key] = EfficiencyCurves(by_method, tuple(sorted(common)))
     return curves

@@ -38,7 +38,10 @@ def test_only_a_finished_constant_learned_reward_is_named(tiny_workflow):
 def test_a_dead_initial_relu_head_stays_dead_unless_redrawn(tiny_workflow, tmp_path):
     """Seed 2's tiny ReLU head gives 0 on every maze state at initialisation: kept, no pair can
     train it and the relabelled reward is 0 everywhere; redrawn, the reward learns (and says which draw)."""
-    relabels, rewards = {}, {}
+    from opal_pipeline.reporting.collect import collect
+    from opal_pipeline.reporting.results_data import DEAD_HEADS_REDRAWN, rows_from_results
+
+    relabels, rewards, deviations = {}, {}, {}
     for mode in ("keep", "redraw"):
         sweep = load_sweep(tiny_workflow, ["methods=[dropout-disagreement]", "baselines=[]", "seeds=[2]",
                                            "reward.dropout_output=relu", f"reward.dropout_dead_head={mode}"])
@@ -46,6 +49,7 @@ def test_a_dead_initial_relu_head_stays_dead_unless_redrawn(tiny_workflow, tmp_p
         assert result.ok
         by_stage = {o.stage: o.output.metrics for o in result.outcomes.values()}
         relabels[mode], rewards[mode] = by_stage["relabel"], by_stage["reward"]
+        deviations[mode] = {r.deviation for r in rows_from_results(collect(sweep, tmp_path / mode), "p", cpu="c")}
     assert relabels["keep"]["relabel/reward_std"] == 0.0 == relabels["keep"]["relabel/reward_mean"]
     assert "reward/init_draw" not in rewards["keep"]
     assert relabels["redraw"]["relabel/reward_std"] > 0.0
@@ -54,3 +58,4 @@ def test_a_dead_initial_relu_head_stays_dead_unless_redrawn(tiny_workflow, tmp_p
     assert rewards["redraw"]["reward/zero_share_at_init"] <= MAX_DEAD_SHARE
     model = json.loads(next((tmp_path / "redraw" / "artifacts" / "reward").glob("*/model.json")).read_text())
     assert model["init_draw"] == rewards["redraw"]["reward/init_draw"]
+    assert deviations == {"keep": {""}, "redraw": {DEAD_HEADS_REDRAWN}}  # exported rows say which they are

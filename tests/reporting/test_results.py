@@ -413,12 +413,40 @@ def test_a_part_made_from_replaced_behaviour_levels_is_left_out_and_says_why(tmp
     assert "100.0 [100.0, 100.0]" in index and "5.0 [" not in index
 
 
-def test_a_file_from_before_the_head_column_reads_its_dropout_rows_as_linear(tmp_path):
+def test_a_file_from_before_the_head_and_deviation_columns_reads_linear_heads_at_the_protocol(tmp_path):
     path = write_part([row("dropout-infogain", 0, 50.0), row("random", 0, 40.0)], tmp_path, "old")
     lines = path.read_text().splitlines()
-    path.write_text("\n".join(line.rsplit(",", 1)[0] for line in lines) + "\n")  # drop the last column
-    assert "dropout_output" not in path.read_text()
-    assert [r.dropout_output for r in read_part(path)] == ["linear", ""]
+    path.write_text("\n".join(line.rsplit(",", 2)[0] for line in lines) + "\n")  # drop the last two columns
+    assert "dropout_output" not in path.read_text() and "deviation" not in path.read_text()
+    assert [(r.dropout_output, r.deviation) for r in read_part(path)] == [("linear", ""), ("", "")]
+
+
+def test_deviation_rows_stay_out_of_the_paper_tables_and_stand_beside_the_protocols_cells(tmp_path):
+    from dataclasses import replace
+
+    from opal_pipeline.reporting.results_data import DEAD_HEADS_REDRAWN
+
+    gt = [row("gt", s, 100.0) for s in range(3)]
+    protocol = [replace(row("dropout-disagreement", s, [80.0, 80.0, 10.0][s]), dropout_output="relu",
+                        heldout_accuracy_last=[0.9, 0.9, 0.5][s]) for s in range(3)]
+    redrawn = [replace(r, part="d", policy_key=f"x{r.seed}", deviation=DEAD_HEADS_REDRAWN,
+                       raw_return=[80.0, 80.0, 82.0][r.seed], heldout_accuracy_last=[0.9, 0.9, 0.88][r.seed])
+               for r in protocol]
+    write_part(gt + protocol, tmp_path / "data", "a")
+    write_part(redrawn, tmp_path / "data", "d")
+    build = build_results(tmp_path / "data", tmp_path / "out")
+    assert not build.duplicates  # a deviation row is its own cell, not a repeat of the protocol's
+    [normalized] = [t for t in build.tables if t.name.startswith("table2_")]
+    assert normalized.rows[0][2].startswith("51.9 [")  # the protocol's 77.8, 77.8, 0 alone (with the deviation: 78.5)
+    [deviation] = [t for t in build.tables if t.name.startswith("deviation_")]
+    assert deviation.header == ["task", "method", "measure", "reward learned", "seed 0", "seed 1", "seed 2",
+                                "mean [95% CI]"]
+    by_label = {(r[2], r[3]): r[4:] for r in deviation.rows}
+    assert by_label[("normalized score", DEAD_HEADS_REDRAWN)][:3] == ["77.8", "77.8", "80.0"]
+    assert by_label[("normalized score", "protocol")][:3] == ["77.8", "77.8", "0.0"]
+    assert by_label[("held-out accuracy, last round", "protocol")][2] == "0.500"
+    index = (tmp_path / "out" / "index.md").read_text()
+    assert f"Deviation from the protocol (AWR): {DEAD_HEADS_REDRAWN}; v" in index
 
 
 def test_the_authors_relu_head_replaces_every_linear_seed_of_its_cell_and_is_not_marked():
