@@ -162,13 +162,21 @@ def _dropout_output(cell: CellResult) -> str:
 
 
 DEAD_HEADS_REDRAWN = "dead ReLU heads redrawn"
+REWARDS_SHIFTED_NONNEGATIVE = "policy rewards shifted to a minimum of 0"
 
 
-def reward_deviation(cell: CellResult) -> str:
-    """The cell's reward-learning deviation from its protocol, "" for none: a dropout method whose
-    dead initial ReLU head was re-drawn (`reward.dropout_dead_head: redraw`)."""
-    redrawn = is_dropout(cell.experiment.method) and cell.experiment.settings.reward.dropout_dead_head == "redraw"
-    return DEAD_HEADS_REDRAWN if redrawn else ""
+def reward_deviation(cell: CellResult, protocol: str) -> str:
+    """How the cell's reward departs from its `protocol`, "" for none, else "; "-joined: a
+    dropout method whose dead initial ReLU head was re-drawn (`reward.dropout_dead_head:
+    redraw`); under protocol paper, policies trained on rewards shifted to a minimum of 0
+    (`rl.normalize_reward: nonnegative`; the authors' code trains on the reward as it is)."""
+    settings = cell.experiment.settings
+    found = []
+    if is_dropout(cell.experiment.method) and settings.reward.dropout_dead_head == "redraw":
+        found.append(DEAD_HEADS_REDRAWN)
+    if protocol == "paper" and settings.rl.normalize_reward == "nonnegative":
+        found.append(REWARDS_SHIFTED_NONNEGATIVE)
+    return "; ".join(found)
 
 
 def _queries(cell: CellResult) -> int:
@@ -193,6 +201,7 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
         s = e.settings
         buffer = getattr(s.rl, "replay_buffer", None)
         steps = dataset_rows(cell) or s.dataset.steps
+        protocol = str(getattr(results.sweep, "protocol", "opal"))
         rows.append(ResultRow(
             part=part, variant=variant or default_variant(results, e.task, steps), task=e.task, method=e.method,
             algorithm=e.algorithm, seed=e.seed, round="" if e.round is None else str(e.round),
@@ -201,10 +210,10 @@ def rows_from_results(results: SweepResults, part: str, variant: str | None = No
             heldout_accuracy_5=_accuracy_at(cell, 5), heldout_accuracy_10=_accuracy_at(cell, 10),
             heldout_accuracy_last=_accuracy_at(cell, None), dataset_steps=steps,
             rl_updates=s.rl.updates, replay_buffer="" if buffer is None else str(buffer),
-            protocol=str(getattr(results.sweep, "protocol", "opal")),
+            protocol=protocol,
             policy_key=cell.cell.nodes.get("policy", ""), reward_key=cell.cell.nodes.get("reward", ""),
             dataset_key=cell.cell.nodes.get("dataset", ""), commit=commit or made_at(cell, commit_label()),
-            cpu=cpu, dropout_output=_dropout_output(cell), deviation=reward_deviation(cell)))
+            cpu=cpu, dropout_output=_dropout_output(cell), deviation=reward_deviation(cell, protocol)))
     return rows
 
 

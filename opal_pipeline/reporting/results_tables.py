@@ -92,10 +92,11 @@ def paper_values(path: Path = PAPER_VALUES) -> dict[tuple[str, str, str, str], f
 
 def normalized_scores(rows: list[ResultRow]) -> dict[ResultRow, float]:
     """Each row's normalized score: the GT-reward mean of its (variant, task, algorithm) = 100
-    (last-round GT rows), its task's random policy = 0. NaN where no GT row exists."""
+    (last-round GT rows at the protocol: a deviation's GT policies are not the normaliser), its
+    task's random policy = 0. NaN where no GT row exists."""
     gt: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     for r in rows:
-        if r.method == "gt" and not r.round:
+        if r.method == "gt" and not r.round and not r.deviation:
             gt[(r.variant, r.task, r.algorithm)].append(r.raw_return)
     out = {}
     for r in rows:

@@ -424,7 +424,7 @@ def test_a_file_from_before_the_head_and_deviation_columns_reads_linear_heads_at
 def test_deviation_rows_stay_out_of_the_paper_tables_and_stand_beside_the_protocols_cells(tmp_path):
     from dataclasses import replace
 
-    from opal_pipeline.reporting.results_data import DEAD_HEADS_REDRAWN
+    from opal_pipeline.reporting.results_data import DEAD_HEADS_REDRAWN, REWARDS_SHIFTED_NONNEGATIVE
 
     gt = [row("gt", s, 100.0) for s in range(3)]
     protocol = [replace(row("dropout-disagreement", s, [80.0, 80.0, 10.0][s]), dropout_output="relu",
@@ -433,12 +433,15 @@ def test_deviation_rows_stay_out_of_the_paper_tables_and_stand_beside_the_protoc
                        raw_return=[80.0, 80.0, 82.0][r.seed], heldout_accuracy_last=[0.9, 0.9, 0.88][r.seed])
                for r in protocol]
     write_part(gt + protocol, tmp_path / "data", "a")
-    write_part(redrawn, tmp_path / "data", "d")
+    shifted_gt = replace(gt[0], part="d", policy_key="g", deviation=REWARDS_SHIFTED_NONNEGATIVE, raw_return=0.0)
+    write_part([*redrawn, shifted_gt], tmp_path / "data", "d")  # a deviation's GT policy is not the normaliser
     build = build_results(tmp_path / "data", tmp_path / "out")
     assert not build.duplicates  # a deviation row is its own cell, not a repeat of the protocol's
     [normalized] = [t for t in build.tables if t.name.startswith("table2_")]
     assert normalized.rows[0][2].startswith("51.9 [")  # the protocol's 77.8, 77.8, 0 alone (with the deviation: 78.5)
-    [deviation] = [t for t in build.tables if t.name.startswith("deviation_")]
+    deviations = [t for t in build.tables if t.name.startswith("deviation_")]
+    assert len(deviations) == 2  # one per deviation
+    [deviation] = [t for t in deviations if "dead-relu-heads" in t.name]
     assert deviation.header == ["task", "method", "measure", "reward learned", "seed 0", "seed 1", "seed 2",
                                 "mean [95% CI]"]
     by_label = {(r[2], r[3]): r[4:] for r in deviation.rows}
