@@ -76,3 +76,23 @@ def test_redraw_under_the_paper_protocol_is_tagged_as_an_override():
     workflow = Path(__file__).resolve().parents[2] / "workflows" / "table2-umaze.yaml"
     assert "reward.dropout_dead_head" not in load_sweep(workflow, []).protocol_overrides
     assert "reward.dropout_dead_head" in load_sweep(workflow, ["reward.dropout_dead_head=redraw"]).protocol_overrides
+
+
+def test_the_draws_script_reads_redrawn_models_and_skips_kept_ones(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "draws", Path(__file__).resolve().parents[2] / "scripts" / "dead_head_draws.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    for key, label, metrics in (("a", "umaze/dropout-disagreement/seed2", {"reward/init_draw": 3.0,
+                                 "reward/zero_share_at_first_draw": 1.0, "reward/zero_share_at_init": 0.0,
+                                 "reward/labels_final": 10.0}),
+                                ("b", "umaze/dropout-disagreement/seed0", {"reward/labels_final": 10.0})):
+        folder = tmp_path / "artifacts" / "reward" / key
+        folder.mkdir(parents=True)
+        (folder / "manifest.json").write_text(json.dumps({"label": label}))
+        (folder / "metrics.json").write_text(json.dumps({"metrics": metrics}))
+    assert script.redraw_records(tmp_path) == [("umaze/dropout-disagreement/seed2", 3, 1.0, 0.0, 10)]
