@@ -306,6 +306,21 @@ def test_shipped_weights_load_and_return_in_their_band(env, level):
     assert low <= returns.mean() <= high, (returns, info["check_band"])
 
 
+@pytest.mark.mujoco
+def test_medium_expert_ends_with_the_expert_dataset_itself():
+    """medium-expert's second half is the expert rollout of the same seed, row for row, so the
+    authors' buffer (the last 50,000 transitions) of hopper-medium-expert is hopper-expert's: the
+    reason their GT and Zero policies score the same to the last digit (session 19)."""
+    both = lib.build("hopper", "medium-expert", 300, 0)
+    expert = lib.build("hopper", "expert", 150, 0)
+    assert len(both) <= 300 and len(expert) == 150
+    for name in ("observations", "actions", "next_observations", "gt_rewards", "terminals", "timeouts"):
+        assert np.array_equal(getattr(both, name)[-150:], getattr(expert, name)), name
+    medium = lib.build("hopper", "medium", 150, 0)
+    assert not np.array_equal(both.observations[:10], expert.observations[:10])
+    assert np.array_equal(both.observations[:10], medium.observations[:10])
+
+
 def test_something_is_shipped_or_the_note_says_why():
     """Hopper's medium and expert levels, HalfCheetah's and Walker2d's medium are shipped (issue 22);
     if one is removed this fails loudly."""
