@@ -218,6 +218,11 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     if accuracy is not None:
         build.tables.append(accuracy)
     build.tables += deviation_tables(rows)
+    names = [table.name for table in build.tables]
+    clashes = sorted({name for name in names if names.count(name) > 1})
+    if clashes:  # one file would overwrite another
+        raise ValueError(f"two results tables would be written as {clashes[0]}.md: their variants' names need more "
+                         "than their first characters to tell them apart")
     for table in build.tables:
         table.write(out / "tables")
     for (variant, task, algorithm), curves in label_efficiency(at_protocol).items():

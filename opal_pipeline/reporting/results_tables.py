@@ -15,6 +15,7 @@ Each cell says plainly where it falls outside the paper's value: `paper X (outsi
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 from collections import Counter, defaultdict
 from dataclasses import dataclass
@@ -344,6 +345,16 @@ def label_efficiency(rows: list[ResultRow]) -> dict[tuple[str, str, str], Effici
     return curves
 
 
+SLUG_LENGTH = 60
+
+
 def slug(text: str) -> str:
+    """A file-name stem for `text`: lower-case alphanumerics joined by '-', at most SLUG_LENGTH
+    characters; a longer one is cut and ends in 8 hex digits of the whole, so that two texts
+    which share their first 51 characters still get two names."""
     keep = "".join(c if c.isalnum() else "-" for c in text.lower())
-    return "-".join(part for part in keep.split("-") if part)[:60]
+    whole = "-".join(part for part in keep.split("-") if part)
+    if len(whole) <= SLUG_LENGTH:
+        return whole
+    digest = hashlib.sha1(whole.encode()).hexdigest()[:8]
+    return f"{whole[:SLUG_LENGTH - 9].rstrip('-')}-{digest}"

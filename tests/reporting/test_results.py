@@ -470,3 +470,37 @@ def test_the_authors_relu_head_replaces_every_linear_seed_of_its_cell_and_is_not
     (raw,) = table2_raw_returns(kept)
     assert dict(zip(raw.header, raw.rows[0]))["dropout-infogain"].endswith("· linear head")
     assert table2(kept[:-3])[0].note == ""  # relu only: no note
+
+
+def test_slug_keeps_two_long_texts_with_one_prefix_apart():
+    from opal_pipeline.reporting.results_tables import SLUG_LENGTH, slug
+
+    prefix = "protocol paper, 1,000,000 transitions, reward learning only (the "
+    umaze, cheetah = slug(prefix + "umaze row's settings)"), slug(prefix + "halfcheetah-random row's settings)")
+    assert umaze != cheetah and len(umaze) <= SLUG_LENGTH and len(cheetah) <= SLUG_LENGTH
+    assert umaze.startswith("protocol-paper-1-000-000-transitions-reward-learnin")
+    assert slug("protocol paper, 400 RL updates") == "protocol-paper-400-rl-updates"  # short: as it was
+    assert slug(prefix + "umaze row's settings)") == umaze  # stable between builds
+
+
+def test_deviation_tables_of_two_long_variants_sharing_a_prefix_are_two_files(tmp_path):
+    """Session 19: the umaze and halfcheetah reward-only variants once wrote one file."""
+    from dataclasses import replace
+
+    from opal_pipeline.reporting.results_data import DEAD_HEADS_REDRAWN
+
+    prefix = "protocol paper, 1,000,000 transitions, reward learning only (the "
+    rows = []
+    for task, variant in (("maze2d-umaze", prefix + "umaze row's settings, 10 rounds)"),
+                          ("halfcheetah-random", prefix + "halfcheetah-random row's settings, 15 rounds)")):
+        for seed in range(2):
+            base = replace(row("dropout-disagreement", seed, float("nan"), task=task, variant=variant),
+                           dropout_output="relu", heldout_accuracy_last=0.5)
+            rows += [base, replace(base, part="d", reward_key=f"x{task}{seed}", policy_key=f"x{task}{seed}",
+                                   deviation=DEAD_HEADS_REDRAWN, heldout_accuracy_last=0.9)]
+    write_part([r for r in rows if not r.deviation], tmp_path / "data", "a")
+    write_part([r for r in rows if r.deviation], tmp_path / "data", "d")
+    build_results(tmp_path / "data", tmp_path / "out")
+    written = sorted((tmp_path / "out" / "tables").glob("deviation_*.md"))
+    assert len(written) == 2
+    assert {"maze2d-umaze" in p.read_text() for p in written} == {True, False}
