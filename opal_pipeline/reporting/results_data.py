@@ -163,19 +163,27 @@ def _dropout_output(cell: CellResult) -> str:
 
 DEAD_HEADS_REDRAWN = "dead ReLU heads redrawn"
 REWARDS_SHIFTED_NONNEGATIVE = "policy rewards shifted to a minimum of 0"
+REWARDS_ZSCORED = "policy rewards centred and divided by their std"
+REWARDS_NORMALISED_AUTO = "policy rewards normalised as rl.normalize_reward: auto"
+NORMALISATION_DEVIATIONS = {"nonnegative": REWARDS_SHIFTED_NONNEGATIVE, True: REWARDS_ZSCORED,
+                            "auto": REWARDS_NORMALISED_AUTO}
+"""Under protocol paper (whose policies train on the reward as it is, `rl.normalize_reward:
+false`), what each other `rl.normalize_reward` is exported as."""
 
 
 def reward_deviation(cell: CellResult, protocol: str) -> str:
     """How the cell's reward departs from its `protocol`, "" for none, else "; "-joined: a
     dropout method whose dead initial ReLU head was re-drawn (`reward.dropout_dead_head:
-    redraw`); under protocol paper, policies trained on rewards shifted to a minimum of 0
-    (`rl.normalize_reward: nonnegative`; the authors' code trains on the reward as it is)."""
+    redraw`); under protocol paper, policies trained on a normalised reward
+    (`rl.normalize_reward` other than false, NORMALISATION_DEVIATIONS; the authors' code
+    trains on the reward as it is)."""
     settings = cell.experiment.settings
     found = []
     if is_dropout(cell.experiment.method) and settings.reward.dropout_dead_head == "redraw":
         found.append(DEAD_HEADS_REDRAWN)
-    if protocol == "paper" and settings.rl.normalize_reward == "nonnegative":
-        found.append(REWARDS_SHIFTED_NONNEGATIVE)
+    normalize = settings.rl.normalize_reward
+    if protocol == "paper" and normalize is not False:
+        found.append(NORMALISATION_DEVIATIONS[normalize])
     return "; ".join(found)
 
 

@@ -504,3 +504,21 @@ def test_deviation_tables_of_two_long_variants_sharing_a_prefix_are_two_files(tm
     written = sorted((tmp_path / "out" / "tables").glob("deviation_*.md"))
     assert len(written) == 2
     assert {"maze2d-umaze" in p.read_text() for p in written} == {True, False}
+
+
+@pytest.mark.parametrize("normalize,protocol,expected", [
+    (False, "paper", ""), ("nonnegative", "paper", "policy rewards shifted to a minimum of 0"),
+    (True, "paper", "policy rewards centred and divided by their std"),
+    ("auto", "paper", "policy rewards normalised as rl.normalize_reward: auto"),
+    (True, "opal", ""), ("auto", "opal", "")])
+def test_under_the_paper_protocol_every_normalised_policy_reward_is_a_deviation(normalize, protocol, expected):
+    """The authors' policies train on the reward as it is: any rl.normalize_reward but false is
+    exported as a deviation under protocol paper (and so kept out of Tables 1-3)."""
+    from types import SimpleNamespace
+
+    from opal_pipeline.reporting.results_data import reward_deviation
+
+    settings = SimpleNamespace(reward=SimpleNamespace(dropout_dead_head="keep"),
+                               rl=SimpleNamespace(normalize_reward=normalize))
+    cell = SimpleNamespace(experiment=SimpleNamespace(method="random", settings=settings))
+    assert reward_deviation(cell, protocol) == expected
