@@ -207,10 +207,6 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     rows, dropped = unique_cells([r for r in read_all(data) if r.part not in superseded])
     build = ResultsBuild(out, parts=parts, duplicates=dropped, superseded=superseded)
     (out / "tables").mkdir(parents=True, exist_ok=True)
-    stale = [*(p for p in (out / "tables").iterdir() if p.suffix in {".md", ".csv", ".html"}),
-             *(out / "figures").glob("label_efficiency_*.png")]
-    for path in stale:  # a table or curve no row makes any more (its part superseded) goes; the rest are rewritten
-        path.unlink()
     at_protocol = [r for r in rows if not r.deviation]  # deviation rows: their own tables, beside the protocol's
     normalized_and_raw = zip(table2(at_protocol), table2_raw_returns(at_protocol), strict=True)  # one per Table 2
     build.tables = [*(table for pair in normalized_and_raw for table in pair), *table1(at_protocol, threshold)]
@@ -223,6 +219,10 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     if clashes:  # one file would overwrite another
         raise ValueError(f"two results tables would be written as {clashes[0]}.md: their variants' names need more "
                          "than their first characters to tell them apart")
+    stale = [*(p for p in (out / "tables").iterdir() if p.suffix in {".md", ".csv", ".html"}),
+             *(out / "figures").glob("label_efficiency_*.png")]
+    for path in stale:  # a table or curve no row makes any more (its part superseded) goes; the rest are rewritten
+        path.unlink()
     for table in build.tables:
         table.write(out / "tables")
     for (variant, task, algorithm), curves in label_efficiency(at_protocol).items():

@@ -522,3 +522,18 @@ def test_under_the_paper_protocol_every_normalised_policy_reward_is_a_deviation(
                                rl=SimpleNamespace(normalize_reward=normalize))
     cell = SimpleNamespace(experiment=SimpleNamespace(method="random", settings=settings))
     assert reward_deviation(cell, protocol) == expected
+
+
+def test_two_tables_with_one_name_are_an_error_that_keeps_the_page_as_it_was(tmp_path, monkeypatch):
+    from opal_pipeline.reporting import results_index
+    from opal_pipeline.reporting.tables import Table
+
+    write_part([row("gt", s, 100.0) for s in range(2)] + [row("random", s, 50.0) for s in range(2)],
+               tmp_path / "data", "a")
+    build = build_results(tmp_path / "data", tmp_path / "out")
+    before = sorted(p.name for p in (tmp_path / "out" / "tables").iterdir())
+    clash = build.tables[0].name
+    monkeypatch.setattr(results_index, "deviation_tables", lambda rows: [Table(clash, "t", ["a"], [])])
+    with pytest.raises(ValueError, match=clash):
+        build_results(tmp_path / "data", tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out" / "tables").iterdir()) == before
