@@ -114,7 +114,9 @@ def test_sweep_on_three_node_cluster_survives_a_lost_node(tmp_path, procs):
         head = procs.start([sys.executable, str(NODE), "--head", "--port", str(gcs_port), "--num-cpus", "1",
                             "--temp-dir", str(short / "head"), "--ready", str(ready["head"])],
                            tmp_path / "head.log", {**env, "OPAL_CACHE_DIR": str(short / "cache-head")})
-        _wait(ready["head"].exists, 120, "the Ray head", [head])
+        # 300 s, not 120: as the suite's first test on one shared core beside a benchmark (session 19,
+        # AMD EPYC Zen 3) a cold head (first import of ray from disk) took longer than 120 s to come up
+        _wait(ready["head"].exists, 300, "the Ray head", [head])
         workers = {}
         for name in ("w1", "w2"):
             workers[name] = procs.start(
