@@ -20,6 +20,11 @@
 # A method's part is about 2 h of a core on the AMD EPYC of session 9 (docs/results/plan.csv). Two
 # parts on one store share what they both need: the first to reach a stage computes it and the
 # other waits for it.
+# The learning curve's round-5 point (100 labels) of a method, whose last-round point is the
+# method's Table 2 cell (already committed), trains the round-5 policies alone:
+#     opal-pipe sweep workflows/table2-halfcheetah.yaml --executor serial --set 'methods=[random]' \
+#       --set 'baselines=[]' --set gt_normalizer=false --set 'reward.policy_rounds=[5]' \
+#       --set reward.last_round_policy=false
 # `--until reward` runs the reward models alone: Table 3. docs/results/index.md says which parts
 # are done.
 name: table2-halfcheetah

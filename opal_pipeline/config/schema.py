@@ -94,7 +94,10 @@ class RewardConfig:
     entropy_base: float = doc_field(2.718281828459045, "base of information gain's logarithms: e (nats) or "
                                                        "2 (bits, paper)")
     correlation_sample: int = doc_field(20000, "transitions sampled for reward/gt_correlation")
-    policy_rounds: list[int] = doc_field([], "earlier rounds whose reward also gets a policy (the last always does)")
+    policy_rounds: list[int] = doc_field([], "earlier rounds whose reward also gets a policy (the last does too, "
+                                             "unless last_round_policy is false)")
+    last_round_policy: bool = doc_field(True, "a policy on the last round's reward; false trains only "
+                                              "policy_rounds' policies, for a curve whose end point another run made")
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of the reward stage")
 
     def check(self, where: Where) -> None:

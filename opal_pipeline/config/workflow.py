@@ -15,7 +15,7 @@ from typing import Any
 
 from opal_pipeline.config.protocols import DEFAULT_PROTOCOL, check_protocol, protocol_overrides, protocol_preset
 from opal_pipeline.config.protocols import deep_merge as _deep_merge
-from opal_pipeline.config.schema import SECTION_NAMES, Experiment, LabelsConfig, OracleConfig, StageSettings
+from opal_pipeline.config.schema import SECTION_NAMES, Experiment, LabelsConfig, OracleConfig, RewardConfig, StageSettings
 from opal_pipeline.config.validate import Where, as_dict, build, coerce, doc_field, unknown_key_error
 from opal_pipeline.config.yaml_source import (
     ConfigError,
@@ -98,13 +98,15 @@ class SweepConfig:
 
     def experiments(self) -> list[Experiment]:
         """One Experiment per (task, method or baseline, algorithm, seed), plus one per extra
-        policy round of each query method (reward.policy_rounds)."""
+        policy round of each query method (reward.policy_rounds); a query method's last-round
+        cell is left out under reward.last_round_policy: false."""
         cells = []
         for task in self.tasks:
             settings = self.settings[task]
             extra = sorted(set(settings.reward.policy_rounds) - {settings.reward.rounds})
+            last = [None] if settings.reward.last_round_policy else []
             for method in (*self.methods, *self.baselines):
-                rounds = [None, *extra] if method in self.methods else [None]
+                rounds = [*last, *extra] if method in self.methods else [None]
                 cells += [Experiment(task, method, algorithm, seed, settings, r)
                           for r in rounds for algorithm in self.algorithms for seed in self.seeds]
         return cells
@@ -305,6 +307,15 @@ def _check_truth(task: str, truth: bool, data: dict[str, Any], labeler: str, whe
                           f"(labels.path) or give dataset.supervisor")
 
 
+def _check_policy_rounds(task: str, reward: RewardConfig, methods: tuple[str, ...], where: Where) -> None:
+    """A query method needs at least one policy: the last round's or an earlier round's."""
+    earlier = set(reward.policy_rounds) - {reward.rounds}
+    if methods and not reward.last_round_policy and not earlier:
+        raise ConfigError(f"{where.child('reward').child('last_round_policy').describe()}: task '{task}': false "
+                          f"leaves the query methods {list(methods)} no policy; list earlier rounds in "
+                          f"reward.policy_rounds (below {reward.rounds}) or set it true")
+
+
 def _seeds(data: dict[str, Any], where: Where) -> list[int]:
     seeds = coerce(data.get("seeds", [0, 1, 2]), list[int], where.child("seeds"), TOP_LEVEL_DOCS["seeds"])
     if not seeds:
@@ -388,6 +399,7 @@ def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | 
         if not truth:
             truthless.append(task)
         settings[task] = resolved
+        _check_policy_rounds(task, resolved.reward, methods, task_where if task in per_task else where)
     baselines = _baselines(data, methods, truthless, where)
     if not methods and not baselines:
         raise ConfigError(f"{where.describe()}: 'methods' and 'baselines' are both empty; the grid has no cell")

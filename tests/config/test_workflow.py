@@ -52,6 +52,22 @@ def test_gt_normalizer_false_leaves_the_gt_policies_to_another_part(tmp_path):
         load_sweep(write(tmp_path, text.replace("false", "'no'")))
 
 
+def test_last_round_policy_false_trains_only_the_earlier_rounds(tmp_path):
+    """A curve part whose end point (the last round's policy) another part already made."""
+    text = ("tasks: [maze2d-umaze]\nmethods: [random]\nbaselines: [zero]\ngt_normalizer: false\nseeds: [0]\n"
+            "reward:\n  rounds: 4\n  policy_rounds: [2, 4]\n  last_round_policy: false\n")
+    sweep = load_sweep(write(tmp_path, text))
+    assert [(cell.method, cell.round) for cell in sweep.experiments()] == [("random", 2), ("zero", None)]
+    both = load_sweep(write(tmp_path, text), ["reward.last_round_policy=true"])
+    assert [(cell.method, cell.round) for cell in both.experiments()] == [("random", None), ("random", 2),
+                                                                          ("zero", None)]
+    with pytest.raises(ConfigError, match=r"wf.yaml:9: 'reward.last_round_policy': task 'maze2d-umaze': false "
+                                          r"leaves the query methods \['random'\] no policy"):
+        load_sweep(write(tmp_path, text.replace("[2, 4]", "[4]")))
+    baselines_only = load_sweep(write(tmp_path, text.replace("methods: [random]", "methods: []")))
+    assert [cell.method for cell in baselines_only.experiments()] == ["zero"]  # no query method: nothing to check
+
+
 @pytest.mark.parametrize("text, expected", [
     ("tasks: [maze2d-umaze\nseeds: [0]\n", "wf.yaml:2: YAML syntax error"),
     ("tasks: [maze2d-umaze]\nseedz: [0]\n", "wf.yaml:2: 'seedz': unknown key; did you mean 'seeds'?"),

@@ -67,3 +67,15 @@ def test_policy_rounds_reuse_one_reward_model(tiny_workflow, store):
     assert result.computed_stages().count("reward") == 1 and result.computed_stages().count("relabel") == 3
     # the table holds last-round cells only; the round cells still get normalized scores
     assert sum(1 for s in result.scores if s.round is not None) == 2
+
+
+def test_a_curve_part_can_leave_the_last_round_policy_to_another_part(tiny_workflow, store):
+    """reward.last_round_policy: false trains the earlier rounds' policies only: the curve's end
+    point costs nothing twice, and the reward model's key (the model is shared) is unchanged."""
+    settings = ["reward.policy_rounds=[0]", "methods=[ensemble-disagreement]"]
+    curve = load_sweep(tiny_workflow, [*settings, "reward.last_round_policy=false"])
+    result = run_sweep(curve, str(store), executor="serial", printer=quiet)
+    assert result.ok and result.computed_stages().count("relabel") == 1
+    assert [s.round for s in result.scores if s.method == "ensemble-disagreement"] == [0]
+    full = run_sweep(load_sweep(tiny_workflow, settings), str(store), executor="serial", printer=quiet)
+    assert full.ok and sorted(full.computed_stages()) == ["evaluate", "policy", "relabel"]  # the last round only

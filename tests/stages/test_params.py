@@ -73,10 +73,16 @@ def test_each_keyed_field_changes_the_key_and_no_unkeyed_one_does(tiny_workflow,
 def test_logging_threads_and_run_options_leave_every_key_alone(tiny_workflow):
     keys = sorted(build_dag(load_sweep(tiny_workflow, ONE_OF_EACH)).nodes)
     for setting in ("rl.log_every=7", "rl.threads=2", "reward.threads=2", "rl.device=cpu", "rl.group_size=3",
-                    "rl.batched_policies=false", "reward.policy_rounds=[0]", "labeling.port=0"):
-        dag = build_dag(load_sweep(tiny_workflow, [*ONE_OF_EACH, setting]))
+                    "rl.batched_policies=false", "reward.policy_rounds=[0]", "labeling.port=0",
+                    "reward.last_round_policy=false"):
+        extra = ["reward.policy_rounds=[0]"] if setting.startswith("reward.last_round_policy") else []
+        dag = build_dag(load_sweep(tiny_workflow, [*ONE_OF_EACH, setting, *extra]))
         if setting.startswith("reward.policy_rounds"):  # adds round-0 relabel/policy/evaluate nodes
             assert set(keys) <= set(dag.nodes), setting
+        elif setting.startswith("reward.last_round_policy"):  # drops the method's last-round cell, no more
+            last_round_cell = {key for key, node in build_dag(load_sweep(tiny_workflow, ONE_OF_EACH)).nodes.items()
+                               if node.stage in ("relabel", "policy", "evaluate") and "/random/" in node.label}
+            assert set(keys) - set(dag.nodes) == last_round_cell and last_round_cell, setting
         else:
             assert sorted(dag.nodes) == keys, setting
 
