@@ -19,19 +19,19 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
+
+from opal_pipeline.data.d4rl_recipes import episode_returns
+from opal_pipeline.data.schema import read_parquet
+from opal_pipeline.rl.replay import last_transitions
 
 
-def episode_returns(path: Path, buffer: int | None) -> np.ndarray:
-    """(episodes,) ground-truth returns of the last `buffer` rows of `path` (all rows if None)."""
-    table = pq.read_table(path, columns=["episode_ids", "gt_rewards"])
-    episodes = table["episode_ids"].to_numpy()
-    rewards = table["gt_rewards"].to_numpy().astype(np.float64)
-    if buffer is not None:
-        episodes, rewards = episodes[-buffer:], rewards[-buffer:]
-    ids, first = np.unique(episodes, return_index=True)
-    order = ids[np.argsort(first)]  # buffer order, not id order
-    return np.array([rewards[episodes == i].sum() for i in order])
+def buffer_episode_returns(path: Path, buffer: int | None) -> np.ndarray:
+    """(episodes,) ground-truth returns, in buffer order, of the last `buffer` rows of `path`
+    (all rows if None): the selection `rl.replay_buffer` trains on."""
+    data = read_parquet(path)
+    if not data.has_truth:
+        raise SystemExit(f"{path}: no gt_rewards column; expected a dataset with a ground-truth reward")
+    return episode_returns(last_transitions(data, buffer))
 
 
 def main() -> None:
@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--buffer", type=int, default=None, help="keep the last N transitions (the RL buffer)")
     parser.add_argument("--thresholds", type=float, nargs="*", default=[500.0, 2000.0])
     args = parser.parse_args()
-    returns = episode_returns(args.dataset, args.buffer)
+    returns = buffer_episode_returns(args.dataset, args.buffer)
     print(f"{args.dataset} (last {args.buffer or 'all'} transitions): {len(returns)} episodes")
     print("returns in buffer order:", np.round(returns).astype(int).tolist())
     above = ", ".join(f"{(returns > t).sum()} above {t:g}" for t in args.thresholds)

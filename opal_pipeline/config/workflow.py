@@ -15,7 +15,14 @@ from typing import Any
 
 from opal_pipeline.config.protocols import DEFAULT_PROTOCOL, check_protocol, protocol_overrides, protocol_preset
 from opal_pipeline.config.protocols import deep_merge as _deep_merge
-from opal_pipeline.config.schema import SECTION_NAMES, Experiment, LabelsConfig, OracleConfig, RewardConfig, StageSettings
+from opal_pipeline.config.schema import (
+    SECTION_NAMES,
+    Experiment,
+    LabelsConfig,
+    OracleConfig,
+    RewardConfig,
+    StageSettings,
+)
 from opal_pipeline.config.validate import Where, as_dict, build, coerce, doc_field, unknown_key_error
 from opal_pipeline.config.yaml_source import (
     ConfigError,
