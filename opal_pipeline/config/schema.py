@@ -100,6 +100,11 @@ class RewardConfig:
                                               "policy_rounds' policies, for a curve whose end point another run made")
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of the reward stage")
 
+    @property
+    def earlier_policy_rounds(self) -> list[int]:
+        """The rounds of `policy_rounds` before the last, sorted: each adds a policy cell."""
+        return sorted(set(self.policy_rounds) - {self.rounds})
+
     def check(self, where: Where) -> None:
         _positive(where, ensemble_size=self.ensemble_size, dropout_passes=self.dropout_passes,
                   initial_pairs=self.initial_pairs, queries_per_round=self.queries_per_round,

@@ -110,7 +110,7 @@ class SweepConfig:
         cells = []
         for task in self.tasks:
             settings = self.settings[task]
-            extra = sorted(set(settings.reward.policy_rounds) - {settings.reward.rounds})
+            extra = settings.reward.earlier_policy_rounds
             last = [None] if settings.reward.last_round_policy else []
             for method in (*self.methods, *self.baselines):
                 rounds = [*last, *extra] if method in self.methods else [None]
@@ -316,8 +316,7 @@ def _check_truth(task: str, truth: bool, data: dict[str, Any], labeler: str, whe
 
 def _check_policy_rounds(task: str, reward: RewardConfig, methods: tuple[str, ...], where: Where) -> None:
     """A query method needs at least one policy: the last round's or an earlier round's."""
-    earlier = set(reward.policy_rounds) - {reward.rounds}
-    if methods and not reward.last_round_policy and not earlier:
+    if methods and not reward.last_round_policy and not reward.earlier_policy_rounds:
         raise ConfigError(f"{where.child('reward').child('last_round_policy').describe()}: task '{task}': false "
                           f"leaves the query methods {list(methods)} no policy; list earlier rounds in "
                           f"reward.policy_rounds (below {reward.rounds}) or set it true")
