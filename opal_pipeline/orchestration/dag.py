@@ -177,7 +177,6 @@ def _reward_nodes(dag: Dag, sweep: SweepConfig, experiment: Experiment, dataset:
     schedule = as_fields(s.reward)
     output = schedule.pop("dropout_output")
     dead_head = schedule.pop("dropout_dead_head")
-    schedule.pop("last_round_policy")  # which cells exist (SweepConfig.experiments), not how a reward learns
     params = RewardParams(**schedule, method=method.name, model=method.model,
                           acquisition=method.acquisition, seed=seed, **labels_source_params(sweep),
                           dropout_output=output if method.model == "dropout" and output != "linear" else None,

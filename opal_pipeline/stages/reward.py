@@ -64,6 +64,9 @@ class RewardParams(RewardConfig, StageParams):
     labels_path: str | None = not_keyed(None)
     policy_rounds: list[int] = not_keyed([])
     """Every round's model is saved; this picks which get relabelled (relabel nodes)."""
+    last_round_policy: bool = not_keyed(True)
+    """Which cells exist (SweepConfig.experiments), not how a reward learns: left out of the key,
+    as it was before the setting existed."""
     threads: int = not_keyed(1)
 
     @property

@@ -120,3 +120,38 @@ def test_redrawing_a_dead_relu_head_rekeys_dropout_rewards_only(tiny_workflow):
     assert kept["random"][0] == redrawn["random"][0] and redrawn["random"][1].dropout_dead_head is None
     assert kept["dropout-disagreement"][0] != redrawn["dropout-disagreement"][0]
     assert redrawn["dropout-disagreement"][1].key_fields()["dropout_dead_head"] == "redraw"
+
+
+# The fields each stage always keys (set variants, keyed only when not None, are left out).
+# A field added to this list rekeys every artifact of that stage in every user's store: give a
+# new setting keyed_when_set (None keeps older keys) or not_keyed instead, or bump the stage's
+# version and say so. Session 21's reward.last_round_policy rekeyed every reward this way.
+ALWAYS_KEYED = {
+    "behaviour": ["env", "seed", "sac", "online"],
+    "dataset": ["task", "supervisor"],
+    "evaluate": ["task", "episodes", "max_steps", "seed", "supervisor"],
+    "policy": ["algorithm", "algorithm_params", "updates", "batch_size", "normalize_reward", "replay_buffer",
+               "reward_source", "seed"],
+    "query_pool": ["snippet_length", "pool_snippets", "pool_pairs", "heldout_pairs", "pool_fraction",
+                   "pool_layout", "seed"],
+    "relabel": ["round"],
+    "reward": ["hidden_sizes", "ensemble_size", "dropout", "dropout_passes", "dropout_mask", "initial_pairs",
+               "initial_epochs", "rounds", "queries_per_round", "epochs_per_round", "batch_size", "learning_rate",
+               "weight_decay", "fresh_optimizer", "member_initial_pairs", "remove_queried", "rationality",
+               "entropy_base", "correlation_sample", "method", "model", "acquisition", "seed", "labeler"],
+    "transitions": [],
+}
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_a_new_setting_does_not_rekey_cached_artifacts(stage):
+    always = [f.name for f in dataclasses.fields(STAGES[stage].params)
+              if f.metadata.get(KEYED, True) and not f.metadata.get(WHEN_SET)]
+    assert always == ALWAYS_KEYED[stage], \
+        f"{stage}: the always-keyed fields changed, which rekeys every cached {stage} artifact"
+
+
+def test_inherited_config_fields_are_declared_by_the_params(tiny_workflow):
+    """RewardParams inherits RewardConfig: a config field it does not redeclare is keyed by default."""
+    params, _ = sample_nodes(tiny_workflow)["reward"]
+    assert "last_round_policy" not in params.key_fields() and "policy_rounds" not in params.key_fields()
