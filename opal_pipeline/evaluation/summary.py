@@ -50,22 +50,17 @@ def _mean_std(values: list[float]) -> tuple[float, float, int]:
 
 def score_table(cells: list[CellScore], columns: list[str], value: str = "normalized") -> list[list[str]]:
     """Rows [task (algorithm), mean ± std per column]; the best query method per row in **bold**.
-    Last-round cells first; an earlier policy round (a learning curve's point) gets its own
-    row, "task (algorithm, round R)", after them, so a sweep that trains only earlier rounds
-    (reward.last_round_policy: false) still prints its scores."""
-    groups = sorted(dict.fromkeys((c.round is not None, c.round or 0, c.task, c.algorithm) for c in cells),
-                    key=lambda g: g[:2])  # stable: tasks keep the cells' order within a round
+    Only last-round cells count (earlier policy rounds are learning curves)."""
+    cells = [c for c in cells if c.round is None]
     rows = []
-    for earlier, round_index, task, algorithm in groups:
-        group = [c for c in cells if (c.task, c.algorithm) == (task, algorithm)
-                 and c.round == (round_index if earlier else None)]
+    for task, algorithm in dict.fromkeys((c.task, c.algorithm) for c in cells):
         stats = {}
         for column in columns:
-            vals = [getattr(c, value) for c in group if c.method == column]
+            vals = [getattr(c, value) for c in cells if (c.task, c.algorithm, c.method) == (task, algorithm, column)]
             stats[column] = _mean_std(vals) + (len(vals),)
         learned = [c for c in columns if c not in ("gt", "zero", "avg") and math.isfinite(stats[c][0])]
         best = max(learned, key=lambda c: stats[c][0]) if learned else None
-        row = [f"{task} ({algorithm}, round {round_index})" if earlier else f"{task} ({algorithm})"]
+        row = [f"{task} ({algorithm})"]
         for column in columns:
             mean, std, n_ok, n_all = stats[column]
             if n_ok == 0:

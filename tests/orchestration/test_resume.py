@@ -77,6 +77,5 @@ def test_a_curve_part_can_leave_the_last_round_policy_to_another_part(tiny_workf
     result = run_sweep(curve, str(store), executor="serial", printer=quiet)
     assert result.ok and result.computed_stages().count("relabel") == 1
     assert [s.round for s in result.scores if s.method == "ensemble-disagreement"] == [0]
-    assert "| maze2d-umaze (awr, round 0) |" in result.table  # its scores print, as a round row
     full = run_sweep(load_sweep(tiny_workflow, settings), str(store), executor="serial", printer=quiet)
     assert full.ok and sorted(full.computed_stages()) == ["evaluate", "policy", "relabel"]  # the last round only
