@@ -3,6 +3,9 @@
     python scripts/plot_behaviour_curve.py hopper opal_pipeline/data/behaviour_policies/hopper/progress.json \
         docs/behaviour/hopper-sac-curve.png
 
+A level added from another run has its own curve, progress-<level>.json (e.g. HalfCheetah's
+expert: docs/behaviour/halfcheetah-expert-sac-curve.png).
+
 The title names the machine from the provenance.json beside progress.json (a shipped level
 folder), else this machine's CPU model.
 """
@@ -26,14 +29,32 @@ from opal_pipeline.reporting.results_data import cpu_model  # noqa: E402
 
 
 
+def added_level(progress_path: Path) -> str | None:
+    """'expert' for progress-expert.json: the curve of a level added from another run
+    (stages/behaviour.add_levels); None for the folder's own progress.json."""
+    stem = progress_path.stem
+    return stem.removeprefix("progress-") if stem.startswith("progress-") else None
+
+
 def chosen_levels(progress_path: Path) -> dict[str, int]:
-    """{level: checkpoint step} from the levels.json beside progress.json, if any."""
-    return {name: int(level["step"]) for name, level in read_levels(progress_path.parent).items()}
+    """{level: checkpoint step} of the levels this curve's run gave, from the levels.json beside it."""
+    own = added_level(progress_path)
+
+    def from_this_run(name: str, level: dict) -> bool:
+        return name == own if own else "run" not in level
+
+    return {name: int(level["step"]) for name, level in read_levels(progress_path.parent).items()
+            if from_this_run(name, level)}
 
 
 def machine_of(progress_path: Path) -> str:
-    """The machine the provenance.json beside progress.json names, else this CPU's model."""
-    return read_provenance(progress_path.parent).get("cpu") or cpu_model()
+    """The machine the provenance.json beside progress.json names for this curve's run, else
+    this CPU's model."""
+    provenance = read_provenance(progress_path.parent)
+    own = added_level(progress_path)
+    if own:
+        provenance = provenance.get("levels", {}).get(own, {}).get("run", {})
+    return provenance.get("cpu") or cpu_model()
 
 
 def main(env: str, progress_path: str, out: str) -> None:

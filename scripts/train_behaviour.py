@@ -1,6 +1,10 @@
 """Train (or resume) the behaviour stage's SAC run of one env, stopping at a wall-clock budget.
 
     python scripts/train_behaviour.py hopper --store stores --hours 1.2
+    python scripts/train_behaviour.py hopper --store stores --export FOLDER --command "..."
+
+`--export` ships the levels reached into a level folder (opal_pipeline/data/behaviour_policies/
+<env>); `--add expert` adds that level alone to a folder already shipped, keeping its others.
 
 Checkpoints go to ``<store>/checkpoints/behaviour/<key>`` (stages/behaviour.py); rerunning the
 same command resumes from the last one. Torch runs single-threaded (bit-exact resume). When the
@@ -19,7 +23,13 @@ from pathlib import Path
 import torch
 
 from opal_pipeline.reporting.results_data import cpu_model
-from opal_pipeline.stages.behaviour import behaviour_params, checkpoint_folder, export_levels, make_run
+from opal_pipeline.stages.behaviour import (
+    add_levels,
+    behaviour_params,
+    checkpoint_folder,
+    export_levels,
+    make_run,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--export", type=Path, default=None,
                         help="instead of training: write the levels reached so far into this folder")
+    parser.add_argument("--add", action="append", choices=("medium", "expert"), default=None,
+                        help="with --export: add only this level (repeatable) to the level folder there, "
+                             "keeping its other levels (a medium shipped from an earlier run)")
     parser.add_argument("--command", default="", help="with --export: the training command to record")
     parser.add_argument("--machine", default="",
                         help="with --export: how it trained (load, other jobs); the CPU model is added")
@@ -38,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     params = behaviour_params(args.env, args.seed)
     if args.export is not None:
         machine = f"{cpu_model()}, torch 1 thread" + (f", {args.machine}" if args.machine else "")
-        provenance = export_levels(args.store, params, args.export, args.command, machine)
+        if args.add:
+            provenance = add_levels(args.store, params, args.export, tuple(args.add), args.command, machine)
+        else:
+            provenance = export_levels(args.store, params, args.export, args.command, machine)
         print(json.dumps(provenance["levels"], indent=1))
         return 0
     folder = checkpoint_folder(args.store, params)

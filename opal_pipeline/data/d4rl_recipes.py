@@ -24,7 +24,7 @@ history of the run (rl/online.py).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,7 +137,8 @@ class LevelChoice:
 
 def select_levels(evaluations: Sequence[tuple[int, float, str]], measure: Callable[[str], np.ndarray],
                   published_expert: float, finished: bool, published_source: str = "published",
-                  expert_window: int = EXPERT_WINDOW) -> LevelChoice:
+                  expert_window: int = EXPERT_WINDOW,
+                  wanted: Collection[str] = ("medium", "expert")) -> LevelChoice:
     """The D4RL levels of a run from its (step, deterministic mean return, policy file)
     evaluations, in order; `measure(policy_file)` rolls a checkpoint out with sampled actions
     and returns its episode returns (shape (E,)), the measure both choices use.
@@ -148,8 +149,13 @@ def select_levels(evaluations: Sequence[tuple[int, float, str]], measure: Callab
     mean lies in MEDIUM_BAND (25-45%) of the expert return, D4RL's "about a third"; Hopper's
     returns jump (400 -> 1,127 -> 683 here), so the literal "first to reach 1/3" can land far
     above a third; when no checkpoint lies in the band, that literal rule is the fallback.
-    Checkpoints are measured lazily in order, each once; a level not reached is absent.
+    Checkpoints are measured lazily in order, each once; a level not reached is absent, and so
+    is one not `wanted` (an expert added to a folder whose medium came from another run chooses
+    only the expert, and measures only the expert's candidates).
     """
+    unknown = set(wanted) - {"medium", "expert"}
+    if unknown:
+        raise ValueError(f"unknown behaviour level(s) {sorted(unknown)}; expected 'medium' or 'expert'")
     measured: dict[int, np.ndarray] = {}
 
     def sampled_mean(evaluation) -> float:
@@ -164,12 +170,14 @@ def select_levels(evaluations: Sequence[tuple[int, float, str]], measure: Callab
 
     levels: dict[str, Level] = {}
     expert_return, source = published_expert, published_source
-    if finished and evaluations:
+    if finished and evaluations and "expert" in wanted:
         best = max(evaluations[-expert_window:], key=sampled_mean)  # ties: the earliest
         levels["expert"] = level(best)
         expert_return = levels["expert"].mean_return
         source = (f"this run's expert: the best of its last {expert_window} checkpoints by the mean of "
                   f"{len(measured[best[0]])} sampled-action episodes")
+    if "medium" not in wanted:
+        return LevelChoice(levels, float(expert_return), source, measured)
     low, high = (fraction * expert_return for fraction in MEDIUM_BAND)
     first_reaching = None
     for evaluation in evaluations:

@@ -49,9 +49,10 @@ def behaviour_summary() -> str:
             lines.append(f"| {spec.env_id} | not trained | - | - | - | - | - | - | - | - |")
             continue
         expert = provenance["expert_return_used"]
-        trained = f"{provenance['steps']:,} steps" + ("" if provenance["finished"] else " (stopped)")
-        wall = f"{provenance['training_wall_s'] / 60:.1f} min"
         for name, level in sorted(provenance["levels"].items()):
+            run = level.get("run", provenance)  # a level added from another run carries its own
+            trained = f"{run['steps']:,} steps" + ("" if run["finished"] else " (stopped)")
+            wall = f"{run['training_wall_s'] / 60:.1f} min"
             rows = f"{lib.replay_rows(folder):,}" if name == "medium" else "-"
             in_band = "-" if level["in_band"] is None else "yes" if level["in_band"] else "no"
             lines.append(f"| {spec.env_id} | {trained} | {wall} | {name} | {level['step']:,} | "
@@ -64,4 +65,16 @@ def behaviour_summary() -> str:
                      f"Trained by `{provenance['train_command']}` on {provenance['cpu']}; "
                      f"{provenance['seconds_per_step'] * 1000:.1f} s per 1,000 steps. Stage key "
                      f"`{provenance['stage_key'][:12]}`. Curve: [{env}-sac-curve.png]({env}-sac-curve.png).")
+        notes.extend(_added_level_note(spec.env_id, env, name, level) for name, level in
+                     sorted(provenance["levels"].items()) if "run" in level)
     return "\n".join(lines + ["", *notes, ""])
+
+
+def _added_level_note(env_id: str, env: str, name: str, level: dict) -> str:
+    """The note of a level added to a folder from another run (stages/behaviour.add_levels)."""
+    run = level["run"]
+    return (f"- **{env_id}, {name}**: added from another run of the same config (its own {name} rule: "
+            f"{run['expert_source']}), so its weights are not the other levels' run's. Trained by "
+            f"`{run['train_command']}` on {run['cpu']}; {run['seconds_per_step'] * 1000:.1f} s per 1,000 "
+            f"steps. Stage key `{run['stage_key'][:12]}`. Curve: "
+            f"[{env}-{name}-sac-curve.png]({env}-{name}-sac-curve.png).")

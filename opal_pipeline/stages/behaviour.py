@@ -30,6 +30,7 @@ from opal_pipeline.data.d4rl_recipes import (
     EXPERT_WINDOW,
     MEDIUM_BAND,
     SELECTION_EPISODES,
+    Level,
     LevelChoice,
     get_behaviour_env,
     replay_dataset,
@@ -58,6 +59,7 @@ SELECTION_RULE = (f"each candidate checkpoint measured by {SELECTION_EPISODES} s
                   f"(stage behaviour v{VERSION})")
 """What provenance.json records as the rule the levels were chosen by."""
 LEVELS_FILE = "levels.json"
+PROVENANCE_FILE = "provenance.json"
 REPLAY_FILE = "medium-replay.parquet"
 
 
@@ -105,17 +107,19 @@ def make_run(params: BehaviourParams, folder: Path, log=lambda message: None) ->
     return OnlineRun(lambda: spec.make_env(), agent, online, params.seed, folder, log)
 
 
-def choose_levels(progress: Progress, params: BehaviourParams, folder: Path, finished: bool) -> LevelChoice:
-    """The levels of the run in `folder` (d4rl_recipes.select_levels), each candidate measured
-    by `sampled_returns` over SELECTION_EPISODES; unfinished runs cut the medium band from the
-    published expert return."""
+def choose_levels(progress: Progress, params: BehaviourParams, folder: Path, finished: bool,
+                  wanted: tuple[str, ...] = ("medium", "expert")) -> LevelChoice:
+    """The `wanted` levels of the run in `folder` (d4rl_recipes.select_levels), each candidate
+    measured by `sampled_returns` over SELECTION_EPISODES; unfinished runs cut the medium band
+    from the published expert return."""
     spec = get_behaviour_env(params.env)
     evaluations = [(e.step, e.mean, e.policy_file) for e in progress.evaluations]
 
     def measure(policy_file: str) -> np.ndarray:
         return sampled_returns(params.env, folder / policy_file, SELECTION_EPISODES).returns
 
-    return select_levels(evaluations, measure, spec.published_expert, finished, spec.published_source)
+    return select_levels(evaluations, measure, spec.published_expert, finished, spec.published_source,
+                         wanted=wanted)
 
 
 def _store_root(ctx: StageContext) -> Path:
@@ -167,33 +171,89 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
     step, the mean and spread of the SELECTION_EPISODES sampled-action episodes it was chosen
     by (what its data look like) and the recorded band. Unfinished runs ship medium only
     (expert = published)."""
+    folder, progress, finished = _trained_run(store_root, params)
+    choice = choose_levels(progress, params, folder, finished)
+    write_level_folder(folder, choice, Path(out))
+    provenance = {**_run_record(params, progress, finished, train_command, machine),
+                  "expert_return_used": choice.expert_return, "expert_source": choice.expert_source,
+                  "levels": {name: _shipped_level(name, level, choice) for name, level in choice.levels.items()}}
+    (Path(out) / PROVENANCE_FILE).write_text(json.dumps(provenance, indent=1, sort_keys=True))
+    return provenance
+
+
+def add_levels(store_root: Path, params: BehaviourParams, out: Path, names: tuple[str, ...], train_command: str,
+               machine: str) -> dict[str, Any]:
+    """Add the levels `names` of the run of `params` to the shipped level folder `out`, keeping
+    what it holds: its other levels, its medium-replay buffer and the expert return its medium
+    band was cut from. For a folder whose medium came from an earlier run of the same config
+    (on another CPU, so other weights) and whose datasets have committed results.
+
+    Each added level's provenance entry carries its own ``run`` (the record export_levels
+    writes at the top: command, machine, wall time, steps, stage key, rule) and the sampled
+    means of the candidates it was chosen from; its policy's training curve goes to
+    ``progress-<level>.json``. Raises ValueError before writing anything if `out` has no
+    level folder, already holds a level of `names`, or the run has not reached one."""
+    out = Path(out)
+    levels_path, provenance_path = out / LEVELS_FILE, out / PROVENANCE_FILE
+    if not levels_path.is_file() or not provenance_path.is_file():
+        raise ValueError(f"{out}: no {LEVELS_FILE} and {PROVENANCE_FILE} to add to; export a run first")
+    levels_file = json.loads(levels_path.read_text())
+    provenance = json.loads(provenance_path.read_text())
+    already = sorted(set(names) & set(levels_file.get("levels", {})))
+    if already:
+        raise ValueError(f"{levels_path}: already holds {', '.join(already)}; expected only new levels")
+    folder, progress, finished = _trained_run(store_root, params)
+    choice = choose_levels(progress, params, folder, finished, wanted=names)
+    absent = [name for name in names if name not in choice.levels]
+    if absent:
+        raise ValueError(f"{folder}: the run (step {progress.step:,}, finished: {finished}) has not reached "
+                         f"{', '.join(absent)}; train it further (scripts/train_behaviour.py)")
+    run = _run_record(params, progress, finished, train_command, machine)
+    measured = {str(step): {"mean": float(r.mean()), "std": float(r.std()), "episodes": len(r)}
+                for step, r in sorted(choice.measured.items())}
+    for name in names:
+        level = choice.levels[name]
+        shutil.copyfile(folder / level.policy_file, out / f"policy-{name}.safetensors")
+        shutil.copyfile(folder / PROGRESS_FILE, out / f"progress-{name}.json")
+        levels_file["levels"][name] = {**vars(level), "run": run["stage_key"]}
+        provenance["levels"][name] = {**_shipped_level(name, level, choice),
+                                      "run": {**run, "expert_source": choice.expert_source, "measured": measured}}
+    levels_path.write_text(json.dumps(levels_file, indent=1, sort_keys=True))
+    provenance_path.write_text(json.dumps(provenance, indent=1, sort_keys=True))
+    return provenance
+
+
+def _trained_run(store_root: Path, params: BehaviourParams) -> tuple[Path, Progress, bool]:
+    """The checkpoint folder of the run of `params`, its progress and whether it finished."""
     folder = checkpoint_folder(store_root, params)
     progress = Progress.read(folder)
     if progress is None:
         raise ValueError(f"{folder}: no checkpoint yet; train first (scripts/train_behaviour.py)")
     finished = progress.step >= config_from_dict(OnlineConfig, params.online, "behaviour.online").total_steps
-    choice = choose_levels(progress, params, folder, finished)
-    write_level_folder(folder, choice, Path(out))
+    return folder, progress, finished
+
+
+def _run_record(params: BehaviourParams, progress: Progress, finished: bool, train_command: str,
+                machine: str) -> dict[str, Any]:
+    """What provenance.json says of the SAC run levels came from."""
+    return {"env_id": get_behaviour_env(params.env).env_id, "stage_key": training_key(params),
+            "params": params.key_fields(), "train_command": train_command, "training_wall_s": progress.wall_s,
+            "steps": progress.step, "seconds_per_step": progress.wall_s / max(progress.step, 1),
+            "finished": finished, "selection_rule": SELECTION_RULE, "cpu": machine}
+
+
+def _shipped_level(name: str, level: Level, choice: LevelChoice) -> dict[str, Any]:
+    """A shipped level's provenance entry: its checkpoint, the sampled-action returns it was
+    chosen by, its medium band (None for expert) and the band the shipped-weights test checks."""
+    returns = choice.measured[level.step]
     expert = choice.expert_return
-    shipped = {}
-    for name, level in choice.levels.items():
-        returns = choice.measured[level.step]
-        band = [MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert] if name == "medium" else None
-        mean, std = float(returns.mean()), float(returns.std())
-        margin = 3.0 * std / np.sqrt(CHECK_EPISODES)
-        shipped[name] = {"step": level.step, "checkpoint_eval_return": level.deterministic_return,
-                         "eval_return": mean, "eval_return_std": std, "eval_episodes": len(returns), "band": band,
-                         "in_band": None if band is None else bool(band[0] <= mean <= band[1]),
-                         "check_band": [mean - margin, mean + margin], "check_episodes": CHECK_EPISODES}
-    provenance = {
-        "env_id": get_behaviour_env(params.env).env_id, "stage_key": training_key(params),
-        "params": params.key_fields(), "train_command": train_command, "training_wall_s": progress.wall_s,
-        "steps": progress.step, "seconds_per_step": progress.wall_s / max(progress.step, 1), "finished": finished,
-        "expert_return_used": expert, "expert_source": choice.expert_source, "selection_rule": SELECTION_RULE,
-        "levels": shipped, "cpu": machine,
-    }
-    (Path(out) / "provenance.json").write_text(json.dumps(provenance, indent=1, sort_keys=True))
-    return provenance
+    band = [MEDIUM_BAND[0] * expert, MEDIUM_BAND[1] * expert] if name == "medium" else None
+    mean, std = float(returns.mean()), float(returns.std())
+    margin = 3.0 * std / np.sqrt(CHECK_EPISODES)
+    return {"step": level.step, "checkpoint_eval_return": level.deterministic_return,
+            "eval_return": mean, "eval_return_std": std, "eval_episodes": len(returns), "band": band,
+            "in_band": None if band is None else bool(band[0] <= mean <= band[1]),
+            "check_band": [mean - margin, mean + margin], "check_episodes": CHECK_EPISODES}
 
 
 def sampled_returns(env: str, policy_file: Path, episodes: int):

@@ -89,6 +89,22 @@ def test_select_levels_expert_ties_go_to_the_earliest_and_one_checkpoint_serves_
     assert choice.levels["medium"].step == 1  # 30 is 100% of itself: the literal fallback (>= 1/3)
 
 
+def test_select_levels_chooses_only_the_wanted_levels_and_measures_only_their_candidates():
+    evals = [(1, 0.0, "a"), (2, 0.0, "b"), (3, 0.0, "c"), (4, 0.0, "d")]
+    sampled = {"a": 10.0, "b": 300.0, "c": 900.0, "d": 1000.0}
+    calls: list[str] = []
+    expert_only = recipes.select_levels(evals, _measure_from(sampled, calls), 5000.0, finished=True,
+                                        expert_window=2, wanted=("expert",))
+    assert set(expert_only.levels) == {"expert"} and expert_only.levels["expert"].step == 4
+    assert sorted(calls) == ["c", "d"] and sorted(expert_only.measured) == [3, 4]
+    # Without "expert" a finished run still cuts the band from the published expert.
+    medium_only = recipes.select_levels(evals, _measure_from(sampled), 1000.0, finished=True, wanted=("medium",))
+    assert set(medium_only.levels) == {"medium"} and medium_only.levels["medium"].step == 2
+    assert medium_only.expert_return == 1000.0
+    with pytest.raises(ValueError, match="unknown behaviour level.*'exprt'"):
+        recipes.select_levels(evals, _measure_from(sampled), 1000.0, finished=True, wanted=("exprt",))
+
+
 def test_stitch_cuts_the_first_at_its_last_episode_end_and_caps_rows():
     first = _data([3, 4, 2])
     first.terminals[-1] = False  # its last episode is cut (no end): dropped, as stitch_dataset.py does
@@ -279,6 +295,52 @@ def test_export_ships_a_runs_levels_with_their_provenance(tmp_path):
     assert provenance["levels"]["expert"]["band"] is None
     assert json.loads((out / "provenance.json").read_text()) == json.loads(json.dumps(provenance))
     assert len(lib.build("hopper", "medium-replay", 10**6, 0, out)) == medium["step"]
+
+
+@pytest.mark.slow
+@pytest.mark.mujoco
+def test_add_levels_adds_another_runs_expert_and_keeps_the_shipped_medium(tmp_path):
+    """scripts/train_behaviour.py --export --add expert: a folder shipping medium alone (from one
+    run) gains the expert of another run; its medium, buffer and band stay byte for byte."""
+    from opal_pipeline.stages import behaviour
+
+    first = behaviour.behaviour_params("hopper", 0, sac=SMALL, online=TINY_ONLINE)
+    second = behaviour.behaviour_params("hopper", 1, sac=SMALL, online=TINY_ONLINE)
+    for params in (first, second):
+        behaviour.make_run(params, behaviour.checkpoint_folder(tmp_path, params)).run()
+    out = tmp_path / "shipped"
+    behaviour.export_levels(tmp_path, first, out, "train the first", "CPU one x2")
+    for name in ("levels.json", "provenance.json"):  # as a folder shipped before its run finished
+        record = json.loads((out / name).read_text())
+        del record["levels"]["expert"]
+        (out / name).write_text(json.dumps(record, indent=1, sort_keys=True))
+    (out / "policy-expert.safetensors").unlink()
+    kept = {name: (out / name).read_bytes() for name in ("policy-medium.safetensors", "medium-replay.parquet")}
+    before = json.loads((out / "provenance.json").read_text())
+
+    provenance = behaviour.add_levels(tmp_path, second, out, ("expert",), "train the second", "CPU two x2")
+    assert {name: (out / name).read_bytes() for name in kept} == kept
+    assert provenance["levels"]["medium"] == before["levels"]["medium"]
+    assert provenance["expert_return_used"] == before["expert_return_used"]
+    assert provenance["train_command"] == "train the first" and provenance["cpu"] == "CPU one x2"
+    expert = provenance["levels"]["expert"]
+    run = expert["run"]
+    assert (run["train_command"], run["cpu"], run["finished"]) == ("train the second", "CPU two x2", True)
+    assert run["stage_key"] == behaviour.checkpoint_folder(tmp_path, second).name != before["stage_key"]
+    assert expert["band"] is None and expert["eval_episodes"] == recipes.SELECTION_EPISODES
+    assert str(expert["step"]) in run["measured"] and len(run["measured"]) <= recipes.EXPERT_WINDOW
+    assert lib.read_levels(out)["expert"]["run"] == run["stage_key"]
+    assert json.loads((out / "progress-expert.json").read_text())["step"] == 300
+    assert json.loads((out / "provenance.json").read_text()) == json.loads(json.dumps(provenance))
+    both = lib.build("hopper", "medium-expert", 200, 0, out)
+    assert len(both) == 200
+
+    snapshot = {path.name: path.read_bytes() for path in out.iterdir()}
+    with pytest.raises(ValueError, match="already holds expert"):
+        behaviour.add_levels(tmp_path, second, out, ("expert",), "again", "CPU two x2")
+    assert {path.name: path.read_bytes() for path in out.iterdir()} == snapshot
+    with pytest.raises(ValueError, match="no levels.json"):
+        behaviour.add_levels(tmp_path, second, tmp_path / "empty", ("expert",), "x", "y")
 
 
 # ---------------------------------------------------------------- shipped weights
