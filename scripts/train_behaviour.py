@@ -40,9 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--export", type=Path, default=None,
                         help="instead of training: write the levels reached so far into this folder")
-    parser.add_argument("--add", action="append", choices=("medium", "expert"), default=None,
-                        help="with --export: add only this level (repeatable) to the level folder there, "
-                             "keeping its other levels (a medium shipped from an earlier run)")
+    parser.add_argument("--add", action="append", choices=("expert",), default=None,
+                        help="with --export: add only this level to the level folder there, keeping its "
+                             "other levels (a medium shipped from an earlier run)")
     parser.add_argument("--command", default="", help="with --export: the training command to record")
     parser.add_argument("--machine", default="",
                         help="with --export: how it trained (load, other jobs); the CPU model is added")

@@ -183,9 +183,9 @@ def export_levels(store_root: Path, params: BehaviourParams, out: Path, train_co
 
 def add_levels(store_root: Path, params: BehaviourParams, out: Path, names: tuple[str, ...], train_command: str,
                machine: str) -> dict[str, Any]:
-    """Add the levels `names` of the run of `params` to the shipped level folder `out`, keeping
-    what it holds: its other levels, its medium-replay buffer and the expert return its medium
-    band was cut from. For a folder whose medium came from an earlier run of the same config
+    """Add the levels `names` (only "expert") of the run of `params` to the shipped level
+    folder `out`, keeping what it holds: its other levels, its medium-replay buffer and the
+    expert return its medium band was cut from. For a folder whose medium came from an earlier run of the same config
     (on another CPU, so other weights) and whose datasets have committed results.
 
     Each added level's provenance entry carries its own ``run`` (the record export_levels
@@ -193,6 +193,9 @@ def add_levels(store_root: Path, params: BehaviourParams, out: Path, names: tupl
     means of the candidates it was chosen from; its policy's training curve goes to
     ``progress-<level>.json``. Raises ValueError before writing anything if `out` has no
     level folder, already holds a level of `names`, or the run has not reached one."""
+    if set(names) - {"expert"}:
+        raise ValueError(f"cannot add level(s) {sorted(set(names) - {'expert'})}: only 'expert' can be added "
+                         "(a medium's band is cut from its own run's expert return)")
     out = Path(out)
     levels_path, provenance_path = out / LEVELS_FILE, out / PROVENANCE_FILE
     if not levels_path.is_file() or not provenance_path.is_file():

@@ -339,6 +339,8 @@ def test_add_levels_adds_another_runs_expert_and_keeps_the_shipped_medium(tmp_pa
     with pytest.raises(ValueError, match="already holds expert"):
         behaviour.add_levels(tmp_path, second, out, ("expert",), "again", "CPU two x2")
     assert {path.name: path.read_bytes() for path in out.iterdir()} == snapshot
+    with pytest.raises(ValueError, match="only 'expert' can be added"):
+        behaviour.add_levels(tmp_path, second, out, ("medium",), "again", "CPU two x2")
     with pytest.raises(ValueError, match="no levels.json"):
         behaviour.add_levels(tmp_path, second, tmp_path / "empty", ("expert",), "x", "y")
 
