@@ -177,22 +177,36 @@ def test_the_nine_datasets_are_registered_with_references():
     assert get_task("hopper-medium").default_steps == 1_000_000
 
 
-def test_untrained_level_fails_at_once_saying_how_long_training_takes():
-    untrained = [n for n in NINE if lib.missing(*lib.dataset_level(n), lib.shipped_folder(lib.dataset_level(n)[0]))]
-    assert {"halfcheetah-expert", "halfcheetah-medium-expert"} <= set(untrained)
-    for name in untrained:
+@pytest.fixture
+def nothing_trained(tmp_path, monkeypatch):
+    """Shipped folders holding each env's provenance.json (its measured step rate) but no level."""
+    shipped = tmp_path / "shipped"
+    for env in recipes.BEHAVIOUR_ENVS:
+        (shipped / env).mkdir(parents=True)
+        provenance = lib.shipped_folder(env) / "provenance.json"
+        if provenance.is_file():
+            (shipped / env / "provenance.json").write_bytes(provenance.read_bytes())
+    monkeypatch.setattr(lib, "SHIPPED", shipped)
+    return shipped
+
+
+def test_untrained_level_fails_at_once_saying_how_long_training_takes(nothing_trained):
+    for name in NINE:
         with pytest.raises(lib.BehaviourNotTrained, match=r"not trained yet.*takes about [0-9.]+ h.*--train-behaviour"):
             TASKS[name].generate(1000, 0, 0.0)
+    with pytest.raises(lib.BehaviourNotTrained, match=r"measured by the shipped hopper run on "):
+        TASKS["hopper-expert"].generate(1000, 0, 0.0)
 
 
-def test_cli_refuses_an_untrained_level_without_partial_file(tmp_path):
+def test_cli_refuses_an_untrained_level_without_partial_file(tmp_path, nothing_trained):
     from opal_pipeline.cli import app
 
-    out = tmp_path / "x.parquet"
+    out = tmp_path / "out" / "x.parquet"
+    out.parent.mkdir()
     result = CliRunner().invoke(app, ["datasets", "build", "halfcheetah-expert", "--out", str(out), "--steps", "100"])
     assert result.exit_code == 2
     assert "not trained yet" in result.output and "takes about" in result.output
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    assert not out.exists() and list(out.parent.iterdir()) == []
 
 
 def test_cli_lists_the_nine():
