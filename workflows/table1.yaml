@@ -11,11 +11,10 @@ description: Reward-sensitivity audit (GT vs avg vs zero reward) of every genera
 protocol: paper
 tasks: [maze2d-umaze, maze2d-medium, halfcheetah-random, hopper-random,
         # D4RL-style levels (issue 22) whose SAC behaviour policy is shipped
-        # (docs/behaviour/README.md). HalfCheetah's expert is not trained, so halfcheetah-expert and
-        # halfcheetah-medium-expert join once it is: `opal-pipe datasets build halfcheetah-expert
-        # --train-behaviour` (its message says how long that takes)
+        # (docs/behaviour/README.md)
         hopper-medium, hopper-medium-replay, hopper-medium-expert, hopper-expert,
-        halfcheetah-medium, halfcheetah-medium-replay, walker2d-medium-replay]
+        halfcheetah-medium, halfcheetah-medium-replay, halfcheetah-medium-expert, halfcheetah-expert,
+        walker2d-medium-replay]
 methods: []
 baselines: [gt, avg, zero]
 algorithms: [awr]

@@ -400,9 +400,10 @@ def test_medium_expert_ends_with_the_expert_dataset_itself():
 
 
 def test_something_is_shipped_or_the_note_says_why():
-    """Hopper's medium and expert levels, HalfCheetah's and Walker2d's medium are shipped (issue 22);
-    if one is removed this fails loudly."""
-    expected = {("hopper", "medium"), ("hopper", "expert"), ("halfcheetah", "medium"), ("walker2d", "medium")}
+    """Hopper's and HalfCheetah's medium and expert levels and Walker2d's medium are shipped
+    (issue 22); if one is removed this fails loudly."""
+    expected = {("hopper", "medium"), ("hopper", "expert"), ("halfcheetah", "medium"), ("halfcheetah", "expert"),
+                ("walker2d", "medium")}
     assert expected <= set(SHIPPED)
 
 
