@@ -6,6 +6,9 @@ A *level folder* has the layout the `behaviour` stage publishes (stages/behaviou
 reached, and ``progress.json`` (the training curve). The repository ships one per env under
 ``opal_pipeline/data/behaviour_policies/<env>/`` with ``provenance.json`` (the exact command,
 its wall time, the step rate measured here, the recorded return band of each shipped level).
+A level added from another run (stages/behaviour.add_levels) names that run's key in its
+``levels.json`` entry (``run``), carries the run's record in its provenance entry, and brings
+that run's curve as ``progress-<level>.json``.
 
 ``build(task, level, steps, seed, folder)`` makes the dataset of one level:
 
