@@ -150,12 +150,17 @@ def write_level_folder(folder: Path, choice: LevelChoice, out: Path) -> None:
         shutil.copyfile(folder / level.policy_file, out / f"policy-{name}.safetensors")
     if "medium" in choice.levels:
         write_parquet(replay_dataset(read_buffer(folder, choice.levels["medium"].step)), out / REPLAY_FILE)
-    measured = {str(step): {"mean": float(r.mean()), "std": float(r.std()), "episodes": len(r)}
-                for step, r in sorted(choice.measured.items())}
+    measured = measured_summary(choice)
     (out / LEVELS_FILE).write_text(json.dumps(
         {"expert_return": choice.expert_return, "expert_source": choice.expert_source,
          "levels": {k: vars(v) for k, v in choice.levels.items()}, "measured": measured},
         indent=1, sort_keys=True))
+
+
+def measured_summary(choice: LevelChoice) -> dict[str, dict[str, float]]:
+    """{step: {mean, std, episodes}} of every checkpoint measured while choosing `choice`."""
+    return {str(step): {"mean": float(r.mean()), "std": float(r.std()), "episodes": len(r)}
+            for step, r in sorted(choice.measured.items())}
 
 
 STAGE = StageDef("behaviour", VERSION, run, BehaviourParams, memory_mb=2048)
@@ -212,8 +217,7 @@ def add_levels(store_root: Path, params: BehaviourParams, out: Path, names: tupl
         raise ValueError(f"{folder}: the run (step {progress.step:,}, finished: {finished}) has not reached "
                          f"{', '.join(absent)}; train it further (scripts/train_behaviour.py)")
     run = _run_record(params, progress, finished, train_command, machine)
-    measured = {str(step): {"mean": float(r.mean()), "std": float(r.std()), "episodes": len(r)}
-                for step, r in sorted(choice.measured.items())}
+    measured = measured_summary(choice)
     for name in names:
         level = choice.levels[name]
         shutil.copyfile(folder / level.policy_file, out / f"policy-{name}.safetensors")
