@@ -385,16 +385,18 @@ def test_shipped_weights_load_and_return_in_their_band(env, level):
 
 
 @pytest.mark.mujoco
-def test_medium_expert_ends_with_the_expert_dataset_itself():
+@pytest.mark.parametrize("env", ["hopper", "halfcheetah"])
+def test_medium_expert_ends_with_the_expert_dataset_itself(env):
     """medium-expert's second half is the expert rollout of the same seed, row for row, so the
-    authors' buffer (the last 50,000 transitions) of hopper-medium-expert is hopper-expert's: the
-    reason their GT and Zero policies score the same to the last digit (session 19)."""
-    both = lib.build("hopper", "medium-expert", 300, 0)
-    expert = lib.build("hopper", "expert", 150, 0)
+    authors' buffer (the last 50,000 transitions) of ENV-medium-expert is ENV-expert's: the
+    reason their GT and Zero policies score the same to the last digit (Hopper in session 19,
+    HalfCheetah in session 26; docs/results/analysis/medium-expert-buffer.md)."""
+    both = lib.build(env, "medium-expert", 300, 0)
+    expert = lib.build(env, "expert", 150, 0)
     assert len(both) <= 300 and len(expert) == 150
     for name in ("observations", "actions", "next_observations", "gt_rewards", "terminals", "timeouts"):
         assert np.array_equal(getattr(both, name)[-150:], getattr(expert, name)), name
-    medium = lib.build("hopper", "medium", 150, 0)
+    medium = lib.build(env, "medium", 150, 0)
     assert not np.array_equal(both.observations[:10], expert.observations[:10])
     assert np.array_equal(both.observations[:10], medium.observations[:10])
 
