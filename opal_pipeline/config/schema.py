@@ -137,6 +137,9 @@ class RLConfig:
                                                "(anchors a learned reward's free offset: surviving never costs)")
     replay_buffer: int | None = doc_field(None, "train on the last N transitions, in order (paper: 50000); null = all")
     log_every: int = doc_field(1000, "updates between logged training metrics")
+    checkpoint_every: int | None = doc_field(10_000, "updates between resumable checkpoints of a policy trained "
+                                                     "alone (and one at its end): a rerun, or a run of more "
+                                                     "updates, goes on from there; null = none")
     threads: int = doc_field(1, "torch threads (and Ray CPUs) of one policy seed")
     device: str = doc_field("auto", "where policies train: cpu, cuda, or auto (cuda if one is available)")
     batched_policies: bool = doc_field(True, "train a task's policies that share data and networks as one stacked model")
@@ -154,6 +157,8 @@ class RLConfig:
             _positive(where, replay_buffer=self.replay_buffer)
         if self.group_size is not None:
             _positive(where, group_size=self.group_size)
+        if self.checkpoint_every is not None:
+            _positive(where, checkpoint_every=self.checkpoint_every)
         _one_of(where.child("device"), self.device, RL_DEVICES)
 
 

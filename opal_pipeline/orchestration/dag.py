@@ -195,7 +195,7 @@ def _policy_params(experiment: Experiment, reward_source: str) -> PolicyParams:
     return PolicyParams(algorithm=experiment.algorithm, algorithm_params=rl.params.get(experiment.algorithm) or {},
                         updates=rl.updates, batch_size=rl.batch_size, normalize_reward=rl.normalize_reward,
                         replay_buffer=rl.replay_buffer, reward_source=reward_source, seed=experiment.seed,
-                        log_every=rl.log_every)
+                        log_every=rl.log_every, checkpoint_every=rl.checkpoint_every)
 
 
 def as_fields(section: Any) -> dict[str, Any]:

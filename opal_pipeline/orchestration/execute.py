@@ -150,7 +150,8 @@ def _compute(store: ArtifactStore, node: Node, labeler_for, progress) -> NodeOut
         with store.publishing(node.stage, node.key, manifest) as out:
             ctx = StageContext(params=node.params, inputs=inputs, out=out, seed=node.seed,
                                threads=node.threads, labeler_for=labeler_for, progress=reporter.progress,
-                               log_metrics=reporter.metrics, device=device)
+                               log_metrics=reporter.metrics, device=device,
+                               checkpoint_root=store.root / "checkpoints")
             maybe_crash(node.stage, "start")
             output = stage.run(ctx)
             output.write(out)

@@ -2,7 +2,9 @@
 
 The loop owns all training-time randomness (one ``torch.Generator`` seeded from ``seed``) and
 never logs: it returns the metric series and the stage decides where it goes. Reward choice
-and normalisation are the caller's business; ``rewards`` is used as given.
+and normalisation are the caller's business; ``rewards`` is used as given. Given a
+``CheckpointFolder`` (rl/checkpoints.py) it saves its whole state there and, given the
+checkpoint to resume from, goes on from it exactly as the uninterrupted run would.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import torch
 
 from opal_pipeline.data.schema import TransitionDataset
 from opal_pipeline.rl.base import Batch, DatasetTensors, OfflineAlgorithm
+from opal_pipeline.rl.checkpoints import CheckpointFolder, TrainerCheckpoint
 from opal_pipeline.store.keys import sub_seed
 
 
@@ -25,6 +28,8 @@ def train(
     seed: int,
     log_every: int = 1000,
     device: str = "cpu",
+    checkpoints: CheckpointFolder | None = None,
+    resume: TrainerCheckpoint | None = None,
 ) -> list[dict[str, float]]:
     """Run `n_updates` updates of `algo` on minibatches drawn uniformly with replacement.
 
@@ -35,6 +40,12 @@ def train(
     one for the last), ``{"step": updates so far, metric: mean over the window, ...}``.
     `device`: where the batches go (the algorithm's device, see rl/device.py); indices are
     drawn on the CPU either way, so both devices see the same minibatches.
+
+    `checkpoints`: where to save the loop's state every ``checkpoints.every`` updates and after
+    the last. `resume`: a checkpoint of this run's settings at step s <= n_updates; the caller
+    has loaded ``resume.algorithm`` into `algo` (before moving it to its device), and the loop
+    restores its own state and runs updates s + 1 .. n_updates. The result equals the
+    uninterrupted run's: same minibatches, same prepare() fields, same metric windows.
     """
     for name, value in (("n_updates", n_updates), ("batch_size", batch_size), ("log_every", log_every)):
         if not isinstance(value, int) or value <= 0:
@@ -54,14 +65,31 @@ def train(
         rows = {"observations": data.observations, "actions": data.actions, "rewards": data.rewards,
                 "next_observations": data.next_observations, "terminals": terminals}
 
+    extras_cpu: dict[str, torch.Tensor] = {}
     extras: dict[str, torch.Tensor] = {}
     series: list[dict[str, float]] = []
     window = MetricWindow()
-    for step in range(n_updates):
+    start = 0
+    if resume is not None:
+        if not 0 < resume.step <= n_updates:
+            raise ValueError(f"train: cannot resume from step {resume.step} of a {n_updates}-update run")
+        start, series = resume.step, list(resume.series)
+        generator.set_state(resume.minibatch_rng.clone())
+        window.sums, window.counts = dict(resume.window_sums), dict(resume.window_counts)
+        extras_cpu = _checked_extras(dict(resume.extras), n, "checkpoint")
+        extras = {k: v.to(target) for k, v in extras_cpu.items()} if on_gpu else extras_cpu
+
+    def save(step: int, end: bool) -> None:
+        assert checkpoints is not None
+        checkpoints.save(TrainerCheckpoint(
+            step=step, algorithm=algo.state_dict(), minibatch_rng=generator.get_state(),
+            extras=extras_cpu, series=list(series),
+            window_sums=dict(window.sums), window_counts=dict(window.counts)), end=end)
+
+    for step in range(start, n_updates):
         if refresh_due(step):
-            extras = _checked_extras(algo.prepare(data), n, type(algo).__name__)
-            if on_gpu:
-                extras = {k: v.to(target) for k, v in extras.items()}
+            extras_cpu = _checked_extras(algo.prepare(data), n, type(algo).__name__)
+            extras = {k: v.to(target) for k, v in extras_cpu.items()} if on_gpu else extras_cpu
         idx = torch.randint(n, (batch_size,), generator=generator)
         if on_gpu:
             idx = idx.to(target)
@@ -74,8 +102,16 @@ def train(
             extras={k: v[idx] for k, v in extras.items()},
         )
         window.add(algo.update(batch))
-        if (step + 1) % log_every == 0 or step + 1 == n_updates:
-            series.append({"step": step + 1, **window.means()})
+        done = step + 1
+        end = done == n_updates
+        if done % log_every == 0:
+            series.append({"step": done, **window.means()})
+        if checkpoints is not None and (end or checkpoints.due(done)):
+            save(done, end)  # closed windows in the series, the open one as sums
+        if end and done % log_every:  # the last, partial window (a longer run carries it on)
+            series.append({"step": done, **window.means()})
+    if start == n_updates and n_updates % log_every:  # resumed at the very end: close its window
+        series.append({"step": n_updates, **window.means()})
     return series
 
 

@@ -37,7 +37,8 @@ class StageContext:
     out: an empty folder to write into; seed: derived from the params; threads: torch
     threads this stage may use; labeler_for: dataset file -> labeler (reward stage only);
     device: "cpu" or "cuda", the latter only for a stage declared `gpu` running where a GPU
-    was granted (rl/device.py).
+    was granted (rl/device.py); checkpoint_root: the store's ``checkpoints/`` folder, where a
+    stage may keep state that outlives a failed attempt (None: no store, nothing to keep).
 
     progress(done, total, unit, note=""): how far the stage is, e.g. (3000, 10000, "updates");
     log_metrics(step, {name: value}): series points while the stage runs (they reach the
@@ -53,6 +54,7 @@ class StageContext:
     progress: Callable[..., None] = lambda done, total, unit="", note="": None
     log_metrics: Callable[[int, dict[str, float]], None] = lambda step, values: None
     device: str = "cpu"
+    checkpoint_root: Path | None = None
 
 
 @dataclass
@@ -81,13 +83,17 @@ class StageOutput:
 class UpdateMeter:
     """Reports a training loop's updates through a context without touching the loop: it wraps
     `algo.update` (the instance's, not the class's), counts calls, and sends `progress` and the
-    window-mean metrics every `log_every` updates, the same means the loop returns at the end."""
+    window-mean metrics every `log_every` updates, the same means the loop returns at the end.
+    A loop resumed at update `start` (rl/checkpoints.py) carries on its window (`sums` over
+    `window` updates); progress then counts this attempt's updates, so the ETA is its pace."""
 
-    def __init__(self, ctx: StageContext, total: int, log_every: int, prefix: str = "train/"):
+    def __init__(self, ctx: StageContext, total: int, log_every: int, prefix: str = "train/",
+                 start: int = 0, sums: dict[str, float] | None = None, window: int = 0):
         self.ctx, self.total, self.log_every, self.prefix = ctx, total, log_every, prefix
-        self.done = 0
-        self.sums: dict[str, float] = {}
-        self.window = 0
+        self.start = self.done = start
+        self.sums: dict[str, float] = dict(sums or {})
+        self.window = window
+        self.note = f"resumed at update {start:,}" if start else ""
 
     def wrap(self, algo: Any) -> Any:
         update = algo.update
@@ -111,7 +117,7 @@ class UpdateMeter:
         if self.done % self.log_every == 0 or self.done == self.total:
             self.ctx.log_metrics(self.done, {self.prefix + k: v / self.window for k, v in self.sums.items()})
             self.sums, self.window = {}, 0
-        self.ctx.progress(self.done, self.total, "updates")
+        self.ctx.progress(self.done - self.start, self.total - self.start, "updates", self.note)
 
 
 def write_left_out(folder: Path, reasons: dict[str, str]) -> None:

@@ -6,6 +6,12 @@ Writes policy.safetensors + policy.json (how to rebuild it) and the training ser
 `rl.normalize_reward` and `rl.replay_buffer` shape what RL sees (`training_data`). Policy
 nodes that differ only in reward and seed may train together (stages/policy_group.py); each
 writes the same files through `write_policy` under its own key.
+
+A policy trained alone (not in a group) checkpoints its training every `checkpoint_every`
+updates and at its end into ``<store>/checkpoints/policy/<training key>/`` (rl/checkpoints.py).
+The training key is the policy's key without `updates`: a rerun after a failed or killed
+attempt goes on from the last checkpoint, and a run of more updates goes on from a shorter
+run's end, both to the result the uninterrupted run gives.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from opal_pipeline.data.schema import TransitionDataset, read_parquet
+from opal_pipeline.rl.checkpoints import CheckpointFolder
 from opal_pipeline.rl.device import to_device
 from opal_pipeline.rl.registry import make_algorithm, total_updates
 from opal_pipeline.rl.replay import last_transitions
@@ -28,6 +35,7 @@ from opal_pipeline.stages.base import StageContext, StageDef, StageOutput, Updat
 from opal_pipeline.stages.dataset import DATASET_FILE
 from opal_pipeline.stages.params import StageParams, not_keyed
 from opal_pipeline.stages.relabel import REWARDS_FILE, read_rewards
+from opal_pipeline.store.keys import stage_key
 
 POLICY_FILE = "policy.safetensors"
 POLICY_SPEC_FILE = "policy.json"
@@ -39,7 +47,8 @@ class PolicyParams(StageParams):
     `rl.params.<algorithm>`), `updates` as `rl.updates` counts them, the minibatch size, what
     RL sees of the reward (`normalize_reward`, `replay_buffer`), which reward (`reward_source`:
     learned, gt, zero or avg) and the experiment seed. `log_every` only paces the training
-    series, so it is not keyed: a new logging interval reuses the trained policy."""
+    series and `checkpoint_every` the training checkpoints (also written at the end; None: none),
+    so neither is keyed: a new interval reuses the trained policy."""
 
     algorithm: str
     algorithm_params: dict[str, Any]
@@ -50,6 +59,7 @@ class PolicyParams(StageParams):
     reward_source: str
     seed: int
     log_every: int = not_keyed(1000)
+    checkpoint_every: int | None = not_keyed(10_000)
 
 
 def reward_variant(source: str, data: TransitionDataset, learned: np.ndarray | None) -> np.ndarray:
@@ -147,18 +157,47 @@ def write_policy(out: Path, p: PolicyParams, data: TransitionDataset, seed: int,
     return StageOutput(metrics={f"{k}_final": v[-1][1] for k, v in series.items()}, series=series)
 
 
+def training_key(p: PolicyParams, input_keys: dict[str, str]) -> str:
+    """The key of a policy's training whatever its length: the policy's keyed params but
+    `updates`, with the algorithm's settings as resolved (a schedule spanning the run's updates
+    is one of them, so runs with different schedules never share) and the logging interval
+    (checkpoints carry the metric series); `input_keys`: role -> upstream artifact key."""
+    fields = {name: value for name, value in p.key_fields().items() if name != "updates"}
+    fields.update(algorithm_params=algorithm_params(p), log_every=p.log_every)
+    return stage_key("policy-training", STAGE.version, fields, input_keys)
+
+
+def checkpoint_folder(ctx: StageContext) -> CheckpointFolder | None:
+    """The training checkpoints of the policy of `ctx` (None without a store or when off)."""
+    p: PolicyParams = ctx.params
+    if ctx.checkpoint_root is None or p.checkpoint_every is None:
+        return None
+    key = training_key(p, {role: artifact.key for role, artifact in ctx.inputs.items()})
+    return CheckpointFolder(ctx.checkpoint_root / "policy" / key, p.checkpoint_every)
+
+
 def run(ctx: StageContext) -> StageOutput:
     p: PolicyParams = ctx.params
     full = read_parquet(ctx.inputs["dataset"].file(DATASET_FILE))
     data, rewards = training_data(p, full, read_learned(ctx.inputs))
     algo = make_algorithm(p.algorithm, data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
-    device = to_device(algo, ctx.device)  # built on the CPU first: same initial weights everywhere
     n_updates = trainer_updates(p)
-    meter = UpdateMeter(ctx, n_updates, p.log_every)  # progress and live series; see UpdateMeter
+    checkpoints = checkpoint_folder(ctx)
+    resume = checkpoints.latest(at_most=n_updates) if checkpoints is not None else None
+    if resume is not None:
+        algo.load_state_dict(resume.algorithm)  # on the CPU, before the move
+    device = to_device(algo, ctx.device)  # built on the CPU first: same initial weights everywhere
+    meter = UpdateMeter(ctx, n_updates, p.log_every, start=resume.step if resume else 0,
+                        sums=resume.window_sums if resume else None,
+                        window=max(resume.window_counts.values(), default=0) if resume else 0)
     history = train(meter.wrap(algo), data, rewards, n_updates=n_updates, batch_size=p.batch_size,
-                    seed=minibatch_seed(ctx.seed), log_every=p.log_every, device=device)
+                    seed=minibatch_seed(ctx.seed), log_every=p.log_every, device=device,
+                    checkpoints=checkpoints, resume=resume)
     meter.unwrap(algo)
-    return write_policy(ctx.out, p, data, ctx.seed, algo.state_dict(), history)
+    output = write_policy(ctx.out, p, data, ctx.seed, algo.state_dict(), history)
+    if resume is not None:
+        output.record["resumed_from_update"] = resume.step
+    return output
 
 
 # Version 2: rl.normalize_reward "auto" (the default) divides by the std only where the data

@@ -84,3 +84,55 @@ def test_a_curve_part_can_leave_the_last_round_policy_to_another_part(tiny_workf
     assert "ensemble-disagreement" in result.table and "(awr, round" not in result.table  # Table 2 stays last-round
     full = run_sweep(load_sweep(tiny_workflow, settings), str(store), executor="serial", printer=quiet)
     assert full.ok and sorted(full.computed_stages()) == ["evaluate", "policy", "relabel"]  # the last round only
+
+
+def policy_files(store):
+    """{policy key: (policy.safetensors sha256, the manifest's resumed_from_update)}."""
+    import json
+
+    out = {}
+    for manifest in (store / "artifacts" / "policy").glob("*/manifest.json"):
+        data = json.loads(manifest.read_text())
+        out[manifest.parent.name] = (data["files"]["policy.safetensors"], data.get("resumed_from_update"))
+    return out
+
+
+ALONE = ["rl.batched_policies=false", "rl.checkpoint_every=20", "algorithms=[cql]",
+         "rl.params={cql: {actor_hidden: [16], critic_hidden: [16], n_sampled_actions: 2}}"]
+
+
+def test_killed_and_longer_policy_runs_go_on_from_their_checkpoints(tiny_workflow, tmp_path, monkeypatch):
+    """A policy stage killed after its first checkpoint resumes there on the rerun, and a run of
+    more updates goes on from a shorter run's end; both give the bytes a run straight through
+    gives (a fresh store)."""
+    from opal_pipeline.rl.checkpoints import CheckpointFolder
+
+    straight_store, store = tmp_path / "straight", tmp_path / "store"
+    straight = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=70"]), str(straight_store),
+                         executor="serial", printer=quiet)
+    assert straight.ok
+    expected = {key: digest for key, (digest, _) in policy_files(straight_store).items()}
+    assert len(expected) == 4
+
+    original_save = CheckpointFolder.save
+
+    def killed_after_first_checkpoint(self, checkpoint, end=False):
+        original_save(self, checkpoint, end)
+        raise RuntimeError("killed after a checkpoint")
+
+    monkeypatch.setattr(CheckpointFolder, "save", killed_after_first_checkpoint)
+    failed = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=30"]), str(store),
+                       executor="serial", printer=quiet)
+    assert not failed.ok and failed.count("failed") == 4  # each policy died at update 20
+    monkeypatch.setattr(CheckpointFolder, "save", original_save)
+    rerun = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=30"]), str(store),
+                      executor="serial", printer=quiet)
+    assert rerun.ok
+    assert {resumed for _, resumed in policy_files(store).values()} == {20}
+
+    longer = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=70"]), str(store),
+                       executor="serial", printer=quiet)
+    assert longer.ok and sorted(longer.computed_stages()) == ["evaluate"] * 4 + ["policy"] * 4
+    found = policy_files(store)
+    assert {key: digest for key, (digest, _) in found.items() if key in expected} == expected
+    assert sorted(resumed for key, (_, resumed) in found.items() if key in expected) == [30] * 4

@@ -14,6 +14,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from opal_pipeline.rl.base import Batch, DatasetTensors, OfflineAlgorithm
+from opal_pipeline.rl.checkpoints import CheckpointFolder
 from opal_pipeline.rl.registry import ALGORITHMS, make_algorithm
 from opal_pipeline.rl.trainer import train
 
@@ -147,3 +148,27 @@ def test_deterministic_given_seeds(name, mixed_problem):
     np.testing.assert_array_equal(a.act(held_out), b.act(held_out))
     c, _ = fit(name, mixed_problem, seed=4, n_updates=100)
     assert not np.array_equal(a.act(held_out), c.act(held_out))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_resumed_training_equals_uninterrupted(name, mixed_problem, tmp_path):
+    """A run stopped at update 70 (its end checkpoint: mid-window, for AWR mid-iteration) and
+    resumed to 130 ends with the weights, optimiser state and metric series of one 130-update run."""
+    dataset, rewards, _ = mixed_problem
+    straight, series_straight = fit(name, mixed_problem, n_updates=130)
+
+    folder = CheckpointFolder(tmp_path / "checkpoints")
+    first = make(name, dataset.obs_dim, dataset.act_dim, seed=0)
+    train(first, dataset, rewards, n_updates=70, batch_size=BATCH, seed=1, log_every=50, checkpoints=folder)
+    resume = folder.latest(at_most=130)
+    assert resume is not None and resume.step == 70
+    resumed = make(name, dataset.obs_dim, dataset.act_dim, seed=0)
+    resumed.load_state_dict(resume.algorithm)
+    series_resumed = train(resumed, dataset, rewards, n_updates=130, batch_size=BATCH, seed=1,
+                           log_every=50, checkpoints=folder, resume=resume)
+
+    assert series_resumed == series_straight
+    a, b = straight.state_dict(), resumed.state_dict()
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
