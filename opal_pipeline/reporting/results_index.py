@@ -26,6 +26,7 @@ from opal_pipeline.reporting.results_tables import (
     slug,
     label_efficiency,
     normalized_scores,
+    convergence,
     table1,
     table2,
     table2_raw_returns,
@@ -213,6 +214,7 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     accuracy = table3(at_protocol)
     if accuracy is not None:
         build.tables.append(accuracy)
+    build.tables += convergence(at_protocol)
     build.tables += deviation_tables(rows)
     names = [table.name for table in build.tables]
     clashes = sorted({name for name in names if names.count(name) > 1})

@@ -218,12 +218,15 @@ def table2_raw_returns(rows: list[ResultRow]) -> list[Table]:
 
 
 def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
-    """One Table 1 per (variant, algorithm): raw returns of GT, Avg, Zero and the random policy,
-    degradation % = max(GT - max(Avg, Zero, Random), 0) / |GT| x 100, verdict at `threshold`."""
+    """One Table 1 per (variant, algorithm) with Avg or Zero cells: raw returns of GT, Avg, Zero
+    and the random policy, degradation % = max(GT - max(Avg, Zero, Random), 0) / |GT| x 100,
+    verdict at `threshold`. GT cells alone (a convergence check's) make no Table 1."""
     paper = paper_values()
     last = [r for r in rows if not r.round and r.method in ("gt", "avg", "zero")]
     tables = []
     for (variant, algorithm), group in group_rows(last, "variant", "algorithm").items():
+        if all(r.method == "gt" for r in group):
+            continue
         table = Table(f"table1_{algorithm}_{slug(variant)}", f"Table 1 ({algorithm.upper()}), {variant}: raw "
                       "returns, mean [95% bootstrap CI] over seeds; paper value beside each",
                       ["task", "seeds", "GT", "Avg", "Zero", "Random policy", "Degradation %",
@@ -244,6 +247,39 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
             row.append(ours + ("" if paper_deg is None else f" · paper {paper_deg:.1f}"))
             row.append(_verdict(degradation, paper_deg, threshold))
             table.rows.append(row)
+        tables.append(table)
+    return tables
+
+
+def convergence(rows: list[ResultRow]) -> list[Table]:
+    """The convergence checks: GT-reward raw return against RL updates, one table per
+    (algorithm, task, protocol, transitions, buffer) whose GT cells ran at two or more update
+    counts; a row per count with each seed's return, the mean [95% bootstrap CI] and the random
+    policy's return. A scale short of the paper's counts only where its scores have stopped
+    moving; this is where a reader sees whether they have."""
+    gt = [r for r in rows if not r.round and r.method == "gt" and math.isfinite(r.raw_return)]
+    tables = []
+    for (algorithm, task, protocol, steps, buffer), group in group_rows(
+            gt, "algorithm", "task", "protocol", "dataset_steps", "replay_buffer").items():
+        by_updates = group_rows(group, "rl_updates")
+        if len(by_updates) < 2:
+            continue
+        seeds = sorted({r.seed for r in group})
+        data = f"last {int(buffer):,} transitions" if str(buffer).isdigit() else "all data"
+        scale = f"protocol {protocol}, {steps:,} transitions, {data}"
+        table = Table(f"convergence_{algorithm}_{slug(task)}_{slug(scale)}",
+                      f"Convergence check ({algorithm.upper()}, {task}), {scale}: GT-reward raw return against RL "
+                      "updates, each seed, mean [95% bootstrap CI]",
+                      ["RL updates", *(f"seed {s}" for s in seeds), "mean [95% CI]", "random policy"], [],
+                      csv_header=["rl_updates", *(f"seed_{s}" for s in seeds), "mean", "ci_low", "ci_high",
+                                  "random_return"], csv_rows=[])
+        for (updates,), cells in by_updates.items():
+            per_seed = {c.seed: c.raw_return for c in cells}
+            interval = bootstrap_interval(list(per_seed.values()))
+            table.rows.append([f"{updates:,}", *(f"{per_seed[s]:.1f}" if s in per_seed else "" for s in seeds),
+                               interval.text(1), f"{cells[0].random_return:.1f}"])
+            table.csv_rows.append([updates, *(per_seed.get(s, float("nan")) for s in seeds), interval.mean,
+                                   interval.low, interval.high, cells[0].random_return])
         tables.append(table)
     return tables
 

@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 from opal_pipeline.reporting.results_data import (ResultRow, ResultsDataError, cpu_model, read_all, read_part,
                                                   write_part)
 from opal_pipeline.reporting.results_index import build_results
-from opal_pipeline.reporting.results_tables import (bootstrap_interval, label_efficiency, normalized_scores, table1,
-                                                     table2, table2_raw_returns, table3)
+from opal_pipeline.reporting.results_tables import (bootstrap_interval, convergence, label_efficiency, normalized_scores,
+                                                     table1, table2, table2_raw_returns, table3)
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "workflows" / "tiny.yaml"
@@ -97,6 +97,24 @@ def test_table1_degradation_waits_for_avg_and_zero():
     computed against the random policy only."""
     [table] = table1([row("gt", s, 50.0 + s) for s in range(2)] + [row("avg", 0, 45.0)])
     assert table.rows[0][6] == "missing · paper 45.9" and table.rows[0][7] == "missing"
+
+
+def test_convergence_tables_show_gt_returns_against_updates_and_make_no_table1():
+    def at(updates, seed, raw, **changes):
+        return dataclasses.replace(row("gt", seed, raw), algorithm="cql", rl_updates=updates,
+                                   variant=f"{updates} updates", policy_key=f"k{updates}{seed}", **changes)
+
+    rows = [at(5000, 0, 70.0), at(5000, 1, 74.0), at(10000, 0, 40.0), at(20000, 1, 90.0),
+            at(5000, 0, 60.0, task="maze2d-medium"),  # one count only: no check
+            at(5000, 0, 1.0, replay_buffer="50000"), at(9000, 0, 2.0, replay_buffer="50000")]
+    umaze, buffered = convergence(rows)
+    assert umaze.title.startswith("Convergence check (CQL, maze2d-umaze), protocol paper, 1,000 transitions, all data")
+    assert umaze.header == ["RL updates", "seed 0", "seed 1", "mean [95% CI]", "random policy"]
+    assert [r[:3] for r in umaze.rows] == [["5,000", "70.0", "74.0"], ["10,000", "40.0", ""], ["20,000", "", "90.0"]]
+    assert umaze.rows[0][3].startswith("72.0 [") and umaze.rows[1][3] == "40.0 (1 seed)"
+    assert umaze.csv_rows[1][:2] == [10000, 40.0] and math.isnan(umaze.csv_rows[1][2])
+    assert "last 50,000 transitions" in buffered.title and len(buffered.rows) == 2
+    assert table1(rows) == []  # GT alone is no reward-sensitivity row
 
 
 def test_table3_counts_each_reward_model_once():
