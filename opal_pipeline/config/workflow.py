@@ -272,6 +272,14 @@ def _tasks(data: dict[str, Any], workflow: Path, where: Where) -> tuple[tuple[st
     return _names(names, "tasks", valid, where), inline
 
 
+def _listed_names(raw: Any) -> set[str]:
+    """The task names a workflow file's own `tasks:` lists (names, or inline entries' names), before
+    any `--set`; nothing is validated here (`_tasks` does that for the tasks in force)."""
+    if not isinstance(raw, list):
+        return set()
+    return {str(entry.get("name")) if isinstance(entry, dict) else str(entry) for entry in raw}
+
+
 def _recorded_task(path: str, where: Where) -> Any:
     """The task a dataset file records (built-in name or inline entry); ConfigError if none."""
     from opal_pipeline.data.loading import file_task
@@ -370,6 +378,7 @@ def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | 
     from opal_pipeline.rl.registry import ALGORITHMS
 
     data = copy.deepcopy(data)
+    listed_in_file = _listed_names(data.get("tasks"))
     lines = dict(lines or {})
     for text in overrides:
         parts, value = parse_override(text)
@@ -391,8 +400,10 @@ def sweep_from_mapping(data: dict[str, Any], path: Path, overrides: list[str] | 
     per_task = data.get("overrides") or {}
     if not isinstance(per_task, dict):
         raise ConfigError(f"{where.child('overrides').describe()}: expected a mapping of task -> sections")
-    for task in per_task:
-        if task not in tasks:
+    for task in list(per_task):
+        if task not in tasks and task in listed_in_file:
+            del per_task[task]  # `--set tasks=[...]` narrowed the file's tasks: their overrides go with them
+        elif task not in tasks:
             raise ConfigError(
                 f"{where.child('overrides').child(str(task)).describe()}: task '{task}' is not in 'tasks' {list(tasks)}"
             )

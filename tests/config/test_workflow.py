@@ -36,6 +36,18 @@ def test_set_override_and_per_task_override(tmp_path, tiny_workflow):
     assert sweep.settings["maze2d-umaze"].rl.updates == 9
 
 
+def test_narrowing_tasks_drops_the_overrides_of_the_tasks_left_out(tmp_path):
+    """`--set tasks=[...]` on a workflow with per-task overrides runs the tasks kept with their own
+    overrides; an override of a task the file never listed is still an error (a typo)."""
+    text = ("tasks: [maze2d-umaze, maze2d-medium]\nmethods: [random]\n"
+            "overrides:\n  maze2d-umaze:\n    reward:\n      rounds: 5\n"
+            "  maze2d-medium:\n    reward:\n      rounds: 10\n")
+    sweep = load_sweep(write(tmp_path, text), ["tasks=[maze2d-medium]"])
+    assert sweep.tasks == ("maze2d-medium",) and sweep.settings["maze2d-medium"].reward.rounds == 10
+    with pytest.raises(ConfigError, match=r"wf.yaml:4: 'overrides.maze2d-umaz': task 'maze2d-umaz' is not in 'tasks'"):
+        load_sweep(write(tmp_path, text.replace("  maze2d-umaze:", "  maze2d-umaz:")))
+
+
 def test_methods_imply_gt_baseline(tmp_path):
     sweep = load_sweep(write(tmp_path, "tasks: [maze2d-umaze]\nmethods: [random]\nbaselines: []\n"))
     assert sweep.baselines == ("gt",)
