@@ -217,8 +217,10 @@ def status(
     set_: Optional[List[str]] = SET_OPTION,
 ) -> None:
     """Show which stages of a workflow are done (in the store) and which are missing; a done
-    stage made by other code than this checkout's says which (it is still reused: its key matches)."""
+    stage made by other code than this checkout's says which (it is still reused: its key matches);
+    a missing policy with a training checkpoint says the update a rerun goes on from."""
     from opal_pipeline.orchestration.dag import build_dag
+    from opal_pipeline.stages.policy import resumable_update, trainer_updates
     from opal_pipeline.store.artifact_store import ArtifactStore
     from opal_pipeline.store.provenance import older_than_this
 
@@ -231,8 +233,11 @@ def status(
         done += found is not None
         made = older_than_this(found.manifest.get("made_by")) if found is not None else None
         older += made is not None
+        resumes = (resumable_update(artifacts.root / "checkpoints", node.params, node.inputs)
+                   if found is None and node.stage == "policy" else None)
         typer.echo(f"{'done   ' if found else 'missing'} {node.stage:<10} {node.label:<48} {node.key[:12]}"
-                   + (f"  ({made})" if made else ""))
+                   + (f"  ({made})" if made else "")
+                   + (f"  (checkpoint at update {resumes:,} of {trainer_updates(node.params):,})" if resumes else ""))
     typer.echo(f"\n{done}/{len(dag.nodes)} stages done"
                + (f"; {older} made by other code than this checkout's (reused all the same)" if older else ""))
     _print_failures(artifacts, {n.key for n in dag.nodes.values() if not artifacts.exists(n.stage, n.key)})

@@ -167,13 +167,20 @@ def training_key(p: PolicyParams, input_keys: dict[str, str]) -> str:
     return stage_key("policy-training", STAGE.version, fields, input_keys)
 
 
-def checkpoint_folder(ctx: StageContext) -> CheckpointFolder | None:
-    """The training checkpoints of the policy of `ctx` (None without a store or when off)."""
-    p: PolicyParams = ctx.params
-    if ctx.checkpoint_root is None or p.checkpoint_every is None:
+def checkpoint_folder(checkpoint_root: Path | None, p: PolicyParams,
+                      input_keys: dict[str, str]) -> CheckpointFolder | None:
+    """The training checkpoints of policy `p` under the store's `checkpoint_root` (None without a
+    store or with checkpoints off); `input_keys`: role -> upstream artifact key."""
+    if checkpoint_root is None or p.checkpoint_every is None:
         return None
-    key = training_key(p, {role: artifact.key for role, artifact in ctx.inputs.items()})
-    return CheckpointFolder(ctx.checkpoint_root / "policy" / key, p.checkpoint_every)
+    return CheckpointFolder(Path(checkpoint_root) / "policy" / training_key(p, input_keys), p.checkpoint_every)
+
+
+def resumable_update(checkpoint_root: Path, p: PolicyParams, input_keys: dict[str, str]) -> int | None:
+    """The update a run of `p` would go on from (its newest checkpoint within the run), or None."""
+    folder = checkpoint_folder(checkpoint_root, p, input_keys)
+    steps = [step for step, _ in folder.steps() if step <= trainer_updates(p)] if folder else []
+    return steps[-1] if steps else None
 
 
 def run(ctx: StageContext) -> StageOutput:
@@ -182,7 +189,7 @@ def run(ctx: StageContext) -> StageOutput:
     data, rewards = training_data(p, full, read_learned(ctx.inputs))
     algo = make_algorithm(p.algorithm, data.obs_dim, data.act_dim, algorithm_params(p), ctx.seed)
     n_updates = trainer_updates(p)
-    checkpoints = checkpoint_folder(ctx)
+    checkpoints = checkpoint_folder(ctx.checkpoint_root, p, {role: a.key for role, a in ctx.inputs.items()})
     resume = checkpoints.latest(at_most=n_updates) if checkpoints is not None else None
     if resume is not None:
         algo.load_state_dict(resume.algorithm)  # on the CPU, before the move

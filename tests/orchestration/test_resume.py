@@ -105,6 +105,9 @@ def test_killed_and_longer_policy_runs_go_on_from_their_checkpoints(tiny_workflo
     """A policy stage killed after its first checkpoint resumes there on the rerun, and a run of
     more updates goes on from a shorter run's end; both give the bytes a run straight through
     gives (a fresh store)."""
+    from typer.testing import CliRunner
+
+    from opal_pipeline.cli import app
     from opal_pipeline.rl.checkpoints import CheckpointFolder
 
     straight_store, store = tmp_path / "straight", tmp_path / "store"
@@ -124,6 +127,10 @@ def test_killed_and_longer_policy_runs_go_on_from_their_checkpoints(tiny_workflo
     failed = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=30"]), str(store),
                        executor="serial", printer=quiet)
     assert not failed.ok and failed.count("failed") == 4  # each policy died at update 20
+    shown = CliRunner().invoke(app, ["status", str(tiny_workflow), "--store", str(store),
+                                     *(arg for s in ALONE + ["rl.updates=30"] for arg in ("--set", s))])
+    assert shown.exit_code == 0, shown.output
+    assert shown.output.count("(checkpoint at update 20 of 30)") == 4
     monkeypatch.setattr(CheckpointFolder, "save", original_save)
     rerun = run_sweep(load_sweep(tiny_workflow, ALONE + ["rl.updates=30"]), str(store),
                       executor="serial", printer=quiet)
