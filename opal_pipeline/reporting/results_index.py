@@ -205,7 +205,8 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     data, out = Path(data), Path(out)
     parts = read_meta(data)
     superseded = superseded_parts(parts)
-    rows, dropped = unique_cells([r for r in read_all(data) if r.part not in superseded])
+    current = [r for r in read_all(data) if r.part not in superseded]
+    rows, dropped = unique_cells(current)
     build = ResultsBuild(out, parts=parts, duplicates=dropped, superseded=superseded)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     at_protocol = [r for r in rows if not r.deviation]  # deviation rows: their own tables, beside the protocol's
@@ -214,7 +215,7 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     accuracy = table3(at_protocol)
     if accuracy is not None:
         build.tables.append(accuracy)
-    build.tables += convergence(at_protocol)
+    build.tables += convergence([r for r in current if not r.deviation])  # per CPU: repeats across CPUs stay
     build.tables += deviation_tables(rows)
     names = [table.name for table in build.tables]
     clashes = sorted({name for name in names if names.count(name) > 1})

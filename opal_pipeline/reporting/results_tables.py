@@ -253,23 +253,28 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
 
 def convergence(rows: list[ResultRow]) -> list[Table]:
     """The convergence checks: GT-reward raw return against RL updates, one table per
-    (algorithm, task, protocol, transitions, buffer) whose GT cells ran at two or more update
+    (algorithm, task, protocol, transitions, buffer, CPU) whose GT cells ran at two or more update
     counts; a row per count with each seed's return, the mean [95% bootstrap CI] and the random
     policy's return. A scale short of the paper's counts only where its scores have stopped
-    moving; this is where a reader sees whether they have."""
+    moving; this is where a reader sees whether they have.
+
+    A check follows each seed's training, and CPUs round differently, so one seed's points from
+    two CPUs are two trajectories: each CPU has its own table. `rows` may hold a cell and seed
+    from several parts (build_results passes them before `unique_cells`, which keeps one per
+    cell for Tables 1-3); within one CPU such repeats are the same policy, counted once."""
     gt = [r for r in rows if not r.round and r.method == "gt" and math.isfinite(r.raw_return)]
     tables = []
-    for (algorithm, task, protocol, steps, buffer), group in group_rows(
-            gt, "algorithm", "task", "protocol", "dataset_steps", "replay_buffer").items():
+    for (algorithm, task, protocol, steps, buffer, cpu), group in group_rows(
+            gt, "algorithm", "task", "protocol", "dataset_steps", "replay_buffer", "cpu").items():
         by_updates = group_rows(group, "rl_updates")
         if len(by_updates) < 2:
             continue
         seeds = sorted({r.seed for r in group})
         data = f"last {int(buffer):,} transitions" if str(buffer).isdigit() else "all data"
         scale = f"protocol {protocol}, {steps:,} transitions, {data}"
-        table = Table(f"convergence_{algorithm}_{slug(task)}_{slug(scale)}",
-                      f"Convergence check ({algorithm.upper()}, {task}), {scale}: GT-reward raw return against RL "
-                      "updates, each seed, mean [95% bootstrap CI]",
+        table = Table(f"convergence_{algorithm}_{slug(task)}_{slug(scale)}_{slug(cpu)}",
+                      f"Convergence check ({algorithm.upper()}, {task}), {scale}, on {cpu}: GT-reward raw return "
+                      "against RL updates, each seed, mean [95% bootstrap CI]",
                       ["RL updates", *(f"seed {s}" for s in seeds), "mean [95% CI]", "random policy"], [],
                       csv_header=["rl_updates", *(f"seed_{s}" for s in seeds), "mean", "ci_low", "ci_high",
                                   "random_return"], csv_rows=[])

@@ -108,13 +108,28 @@ def test_convergence_tables_show_gt_returns_against_updates_and_make_no_table1()
             at(5000, 0, 60.0, task="maze2d-medium"),  # one count only: no check
             at(5000, 0, 1.0, replay_buffer="50000"), at(9000, 0, 2.0, replay_buffer="50000")]
     umaze, buffered = convergence(rows)
-    assert umaze.title.startswith("Convergence check (CQL, maze2d-umaze), protocol paper, 1,000 transitions, all data")
+    assert umaze.title.startswith("Convergence check (CQL, maze2d-umaze), protocol paper, 1,000 transitions, all data, "
+                                  "on cpu:")
     assert umaze.header == ["RL updates", "seed 0", "seed 1", "mean [95% CI]", "random policy"]
     assert [r[:3] for r in umaze.rows] == [["5,000", "70.0", "74.0"], ["10,000", "40.0", ""], ["20,000", "", "90.0"]]
     assert umaze.rows[0][3].startswith("72.0 [") and umaze.rows[1][3] == "40.0 (1 seed)"
     assert umaze.csv_rows[1][:2] == [10000, 40.0] and math.isnan(umaze.csv_rows[1][2])
     assert "last 50,000 transitions" in buffered.title and len(buffered.rows) == 2
     assert table1(rows) == []  # GT alone is no reward-sensitivity row
+
+
+def test_a_convergence_check_has_a_table_per_cpu_and_counts_a_repeated_policy_once():
+    def at(updates, seed, raw, cpu):
+        return dataclasses.replace(row("gt", seed, raw), algorithm="cql", rl_updates=updates, cpu=cpu,
+                                   variant=f"{updates} updates", policy_key=f"k{updates}{seed}{cpu}")
+
+    zen3 = [at(5000, 0, 70.0, "AMD A"), at(10000, 0, 40.0, "AMD A")]
+    zen5 = [at(10000, 0, 45.0, "AMD B"), at(20000, 0, 60.0, "AMD B"),
+            dataclasses.replace(at(20000, 0, 60.0, "AMD B"), part="table2")]  # the same policy, cached
+    first, second = convergence(zen3 + zen5)
+    assert "on AMD A:" in first.title and "on AMD B:" in second.title and first.name != second.name
+    assert [r[:2] for r in first.rows] == [["5,000", "70.0"], ["10,000", "40.0"]]
+    assert [r[:3] for r in second.rows] == [["10,000", "45.0", "45.0 (1 seed)"], ["20,000", "60.0", "60.0 (1 seed)"]]
 
 
 def test_table3_counts_each_reward_model_once():
