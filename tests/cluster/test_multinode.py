@@ -96,8 +96,10 @@ def test_sweep_on_three_node_cluster_survives_a_lost_node(tmp_path, procs):
     short = Path(tempfile.mkdtemp(prefix="opalc", dir="/tmp"))
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONUNBUFFERED": "1",
            # Ray's default 5 s for a node to reach its GCS: on a loaded 2-core machine (session 8,
-           # a benchmark beside the suite) the head's own GCS was not up in time and Ray aborted
-           "RAY_gcs_rpc_server_connect_timeout_s": "60"}
+           # a benchmark beside the suite) the head's own GCS was not up in time and Ray aborted; 60 s
+           # was short too as the first test of a fresh machine's first suite on one core beside a
+           # CQL run (session 28, AMD EPYC family 26 model 2): the same test passed warm in 131 s
+           "RAY_gcs_rpc_server_connect_timeout_s": "240"}
     env.pop("RAY_ADDRESS", None)
     store_uri = (tmp_path / "store").as_uri()
     try:
