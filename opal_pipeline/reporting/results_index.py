@@ -215,7 +215,7 @@ def build_results(data: Path | str, out: Path | str, threshold: float = 25.0) ->
     accuracy = table3(at_protocol)
     if accuracy is not None:
         build.tables.append(accuracy)
-    build.tables += convergence([r for r in current if not r.deviation])  # per CPU: repeats across CPUs stay
+    build.tables += convergence([r for r in current if not r.deviation])  # it reports repeats on other CPUs
     build.tables += deviation_tables(rows)
     names = [table.name for table in build.tables]
     clashes = sorted({name for name in names if names.count(name) > 1})

@@ -253,40 +253,57 @@ def table1(rows: list[ResultRow], threshold: float = 25.0) -> list[Table]:
 
 def convergence(rows: list[ResultRow]) -> list[Table]:
     """The convergence checks: GT-reward raw return against RL updates, one table per
-    (algorithm, task, protocol, transitions, buffer, CPU) whose GT cells ran at two or more update
-    counts; a row per count with each seed's return, the mean [95% bootstrap CI] and the random
-    policy's return. A scale short of the paper's counts only where its scores have stopped
-    moving; this is where a reader sees whether they have.
+    (algorithm, task, protocol, transitions, buffer) whose GT cells ran at two or more update
+    counts; a row per count with each seed's return, the mean [95% bootstrap CI], the random
+    policy's return and the CPU of its points. A scale short of the paper's counts only where its
+    scores have stopped moving; this is where a reader sees whether they have.
 
-    A check follows each seed's training, and CPUs round differently, so one seed's points from
-    two CPUs are two trajectories: each CPU has its own table. `rows` may hold a cell and seed
-    from several parts (build_results passes them before `unique_cells`, which keeps one per
-    cell for Tables 1-3); within one CPU such repeats are the same policy, counted once."""
+    A check follows each seed's training, and CPUs may round differently, so a seed's point run
+    again on another CPU is not dropped unseen: `rows` may repeat a cell and seed (build_results
+    passes them before `unique_cells`), the first in part order is shown, and the note says for
+    each repeat from another CPU whether it gave the same return to the last digit."""
     gt = [r for r in rows if not r.round and r.method == "gt" and math.isfinite(r.raw_return)]
     tables = []
-    for (algorithm, task, protocol, steps, buffer, cpu), group in group_rows(
-            gt, "algorithm", "task", "protocol", "dataset_steps", "replay_buffer", "cpu").items():
+    for (algorithm, task, protocol, steps, buffer), group in group_rows(
+            gt, "algorithm", "task", "protocol", "dataset_steps", "replay_buffer").items():
         by_updates = group_rows(group, "rl_updates")
         if len(by_updates) < 2:
             continue
         seeds = sorted({r.seed for r in group})
         data = f"last {int(buffer):,} transitions" if str(buffer).isdigit() else "all data"
         scale = f"protocol {protocol}, {steps:,} transitions, {data}"
-        table = Table(f"convergence_{algorithm}_{slug(task)}_{slug(scale)}_{slug(cpu)}",
-                      f"Convergence check ({algorithm.upper()}, {task}), {scale}, on {cpu}: GT-reward raw return "
-                      "against RL updates, each seed, mean [95% bootstrap CI]",
-                      ["RL updates", *(f"seed {s}" for s in seeds), "mean [95% CI]", "random policy"], [],
+        table = Table(f"convergence_{algorithm}_{slug(task)}_{slug(scale)}",
+                      f"Convergence check ({algorithm.upper()}, {task}), {scale}: GT-reward raw return against RL "
+                      "updates, each seed, mean [95% bootstrap CI]",
+                      ["RL updates", *(f"seed {s}" for s in seeds), "mean [95% CI]", "random policy", "CPU"], [],
                       csv_header=["rl_updates", *(f"seed_{s}" for s in seeds), "mean", "ci_low", "ci_high",
-                                  "random_return"], csv_rows=[])
+                                  "random_return", "cpu"], csv_rows=[])
+        repeats = []
         for (updates,), cells in by_updates.items():
-            per_seed = {c.seed: c.raw_return for c in cells}
+            shown: dict[int, ResultRow] = {}
+            for cell in cells:
+                first = shown.setdefault(cell.seed, cell)
+                if cell.cpu != first.cpu:
+                    repeats.append(_repeat_on_another_cpu(first, cell))
+            per_seed = {seed: cell.raw_return for seed, cell in shown.items()}
+            cpus = "; ".join(sorted({cell.cpu for cell in shown.values()}))
             interval = bootstrap_interval(list(per_seed.values()))
             table.rows.append([f"{updates:,}", *(f"{per_seed[s]:.1f}" if s in per_seed else "" for s in seeds),
-                               interval.text(1), f"{cells[0].random_return:.1f}"])
+                               interval.text(1), f"{cells[0].random_return:.1f}", cpus])
             table.csv_rows.append([updates, *(per_seed.get(s, float("nan")) for s in seeds), interval.mean,
-                                   interval.low, interval.high, cells[0].random_return])
+                                   interval.low, interval.high, cells[0].random_return, cpus])
+        table.note = " ".join(dict.fromkeys(repeats))
         tables.append(table)
     return tables
+
+
+def _repeat_on_another_cpu(first: ResultRow, again: ResultRow) -> str:
+    """One sentence on a convergence point that ran on two CPUs: the same return, or both."""
+    where = f"Seed {first.seed} at {first.rl_updates:,} updates ran on {first.cpu} ({first.part}) and {again.cpu} " \
+            f"({again.part})"
+    if first.raw_return == again.raw_return:
+        return f"{where}: the same return to the last digit ({first.raw_return!r})."
+    return f"{where}: {first.raw_return:.1f} and {again.raw_return:.1f} (the table shows the first)."
 
 
 def _degradation(gt: float, avg: float, zero: float, random_return: float) -> float:

@@ -108,9 +108,8 @@ def test_convergence_tables_show_gt_returns_against_updates_and_make_no_table1()
             at(5000, 0, 60.0, task="maze2d-medium"),  # one count only: no check
             at(5000, 0, 1.0, replay_buffer="50000"), at(9000, 0, 2.0, replay_buffer="50000")]
     umaze, buffered = convergence(rows)
-    assert umaze.title.startswith("Convergence check (CQL, maze2d-umaze), protocol paper, 1,000 transitions, all data, "
-                                  "on cpu:")
-    assert umaze.header == ["RL updates", "seed 0", "seed 1", "mean [95% CI]", "random policy"]
+    assert umaze.title.startswith("Convergence check (CQL, maze2d-umaze), protocol paper, 1,000 transitions, all data")
+    assert umaze.header == ["RL updates", "seed 0", "seed 1", "mean [95% CI]", "random policy", "CPU"]
     assert [r[:3] for r in umaze.rows] == [["5,000", "70.0", "74.0"], ["10,000", "40.0", ""], ["20,000", "", "90.0"]]
     assert umaze.rows[0][3].startswith("72.0 [") and umaze.rows[1][3] == "40.0 (1 seed)"
     assert umaze.csv_rows[1][:2] == [10000, 40.0] and math.isnan(umaze.csv_rows[1][2])
@@ -118,18 +117,20 @@ def test_convergence_tables_show_gt_returns_against_updates_and_make_no_table1()
     assert table1(rows) == []  # GT alone is no reward-sensitivity row
 
 
-def test_a_convergence_check_has_a_table_per_cpu_and_counts_a_repeated_policy_once():
-    def at(updates, seed, raw, cpu):
-        return dataclasses.replace(row("gt", seed, raw), algorithm="cql", rl_updates=updates, cpu=cpu,
-                                   variant=f"{updates} updates", policy_key=f"k{updates}{seed}{cpu}")
+def test_a_convergence_point_run_again_on_another_cpu_is_shown_once_and_compared():
+    def at(updates, seed, raw, cpu, part):
+        return dataclasses.replace(row("gt", seed, raw), algorithm="cql", rl_updates=updates, cpu=cpu, part=part,
+                                   variant=f"{updates} updates", policy_key=f"k{updates}{seed}")
 
-    zen3 = [at(5000, 0, 70.0, "AMD A"), at(10000, 0, 40.0, "AMD A")]
-    zen5 = [at(10000, 0, 45.0, "AMD B"), at(20000, 0, 60.0, "AMD B"),
-            dataclasses.replace(at(20000, 0, 60.0, "AMD B"), part="table2")]  # the same policy, cached
-    first, second = convergence(zen3 + zen5)
-    assert "on AMD A:" in first.title and "on AMD B:" in second.title and first.name != second.name
-    assert [r[:2] for r in first.rows] == [["5,000", "70.0"], ["10,000", "40.0"]]
-    assert [r[:3] for r in second.rows] == [["10,000", "45.0", "45.0 (1 seed)"], ["20,000", "60.0", "60.0 (1 seed)"]]
+    rows = [at(5000, 0, 70.0, "AMD A", "a"), at(10000, 0, 40.0, "AMD A", "a"), at(10000, 1, 41.0, "AMD A", "a"),
+            at(10000, 0, 40.0, "AMD B", "b"), at(10000, 1, 43.0, "AMD B", "b"), at(20000, 0, 60.0, "AMD B", "b"),
+            at(20000, 0, 60.0, "AMD B", "table2")]  # the same policy, cached by a later part on the same CPU
+    (table,) = convergence(rows)
+    assert [r[:3] + r[-1:] for r in table.rows] == [
+        ["5,000", "70.0", "", "AMD A"], ["10,000", "40.0", "41.0", "AMD A"], ["20,000", "60.0", "", "AMD B"]]
+    assert table.note == ("Seed 0 at 10,000 updates ran on AMD A (a) and AMD B (b): the same return to the last "
+                          "digit (40.0). Seed 1 at 10,000 updates ran on AMD A (a) and AMD B (b): 41.0 and 43.0 "
+                          "(the table shows the first).")
 
 
 def test_table3_counts_each_reward_model_once():
