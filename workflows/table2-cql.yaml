@@ -4,7 +4,8 @@
 #
 # The paper gives no CQL update count; the CQL authors run 1M. The convergence check
 # (docs/results/index.md, "Convergence check (CQL, ...)") finds GT-reward CQL on both mazes
-# still moving at 40k-80k updates (medium: 124.2 raw at 40k, 68.8 at 60k), and at about 8.5
+# still moving at 40k-80k updates (umaze: 90.5 raw at 40k, 110.4 at 80k; medium: 124.2 at 40k,
+# 68.8 at 60k), and at about 8.5
 # updates/s of a CPU core (AMD EPYC family 26 model 2) this workflow's 36 policies at 80k
 # updates are about 94 h of a core (plan.csv). So it is here for a machine with a GPU
 # (rl.device: auto trains there): extend the check first, e.g.
