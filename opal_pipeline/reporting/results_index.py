@@ -23,10 +23,10 @@ from opal_pipeline.reporting.deviation_tables import deviation_tables
 from opal_pipeline.reporting.results_tables import (
     QUERY_METHODS,
     Interval,
+    convergence,
     slug,
     label_efficiency,
     normalized_scores,
-    convergence,
     table1,
     table2,
     table2_raw_returns,

@@ -299,8 +299,8 @@ def convergence(rows: list[ResultRow]) -> list[Table]:
 
 def _repeat_on_another_cpu(first: ResultRow, again: ResultRow) -> str:
     """One sentence on a convergence point that ran on two CPUs: the same return, or both."""
-    where = f"Seed {first.seed} at {first.rl_updates:,} updates ran on {first.cpu} ({first.part}) and {again.cpu} " \
-            f"({again.part})"
+    where = (f"Seed {first.seed} at {first.rl_updates:,} updates ran on {first.cpu} ({first.part}) and "
+             f"{again.cpu} ({again.part})")
     if first.raw_return == again.raw_return:
         return f"{where}: the same return to the last digit ({first.raw_return!r})."
     return f"{where}: {first.raw_return:.1f} and {again.raw_return:.1f} (the table shows the first)."
